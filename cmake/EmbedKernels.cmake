@@ -1,0 +1,15 @@
+# Writes a C++ source that holds each OpenCL kernel file as a string.
+# Run as: cmake -DOUTPUT=<file.cpp> -DKERNELS="a.cl;b.cl" -P EmbedKernels.cmake
+set(body "// Generated from kernels/*.cl by cmake/EmbedKernels.cmake. Do not edit.\n")
+string(APPEND body "#include \"opencl/embedded_kernels.hpp\"\n\nnamespace rqecal::opencl {\n\n")
+string(APPEND body "const std::map<std::string, std::string>& embedded_kernels() {\n")
+string(APPEND body "  static const std::map<std::string, std::string> kernels = {\n")
+foreach(kernel IN LISTS KERNELS)
+  get_filename_component(name "${kernel}" NAME)
+  file(READ "${kernel}" source)
+  string(APPEND body "      {\"${name}\", R\"rqecal_cl(${source})rqecal_cl\"},\n")
+endforeach()
+string(APPEND body "  };\n  return kernels;\n}\n\n}  // namespace rqecal::opencl\n")
+file(WRITE "${OUTPUT}.tmp" "${body}")
+file(COPY_FILE "${OUTPUT}.tmp" "${OUTPUT}" ONLY_IF_DIFFERENT)
+file(REMOVE "${OUTPUT}.tmp")

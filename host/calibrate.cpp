@@ -1,0 +1,211 @@
+#include "rqecal/calibrate.hpp"
+
+#include <chrono>
+#include <cmath>
+#include <cstdio>
+#include <exception>
+#include <limits>
+
+#include <nlopt.hpp>
+
+#include "rqecal/error.hpp"
+
+namespace rqecal {
+
+bool CalibrateOptions::IsValid(std::string* why) const {
+  auto bad = [why](const std::string& what) {
+    if (why) *why = what;
+    return false;
+  };
+  const auto v = initial.to_array();
+  for (int p = 0; p < kNumParams; ++p) {
+    if (!std::isfinite(v[p])) return bad(std::string("initial ") + param_name(p) + " is not finite");
+  }
+  if (!(initial.scale > 0)) return bad("initial scale must be positive");
+  int n_free = 0;
+  for (bool f : free) n_free += f;
+  if (n_free == 0) return bad("no free parameter: everything is fixed");
+  const double positive[] = {max_translation, max_rotation,  max_scale_change, max_time_offset,
+                             step_translation, step_rotation, step_scale,       step_time_offset,
+                             xtol};
+  const char* names[] = {"max_translation",  "max_rotation",  "max_scale_change",
+                         "max_time_offset",  "step_translation", "step_rotation",
+                         "step_scale",       "step_time_offset", "xtol"};
+  for (int i = 0; i < 9; ++i) {
+    if (!(positive[i] > 0) || !std::isfinite(positive[i])) {
+      return bad(std::string(names[i]) + " must be positive");
+    }
+  }
+  if (max_scale_change >= 1) return bad("max_scale_change must be below 1");
+  if (max_evaluations < 1) return bad("max_evaluations must be at least 1");
+  if (restarts < 0) return bad("restarts must not be negative");
+  return true;
+}
+
+std::string CalibrationReport::BriefReport() const {
+  char buf[512];
+  std::snprintf(buf, sizeof buf,
+                "%s after %d evaluations in %d rounds (%.2f s, %.2f s in the cost): cost %.10g -> "
+                "%.10g",
+                termination.c_str(), evaluations, rounds, seconds, seconds_in_cost, initial_cost,
+                final_cost);
+  return buf;
+}
+
+namespace {
+
+const char* result_name(nlopt::result r) {
+  switch (r) {
+    case nlopt::SUCCESS: return "success";
+    case nlopt::STOPVAL_REACHED: return "stopval reached";
+    case nlopt::FTOL_REACHED: return "ftol reached";
+    case nlopt::XTOL_REACHED: return "xtol reached";
+    case nlopt::MAXEVAL_REACHED: return "maxeval reached";
+    case nlopt::MAXTIME_REACHED: return "maxtime reached";
+    default: return "failure";
+  }
+}
+
+// The search runs in normalised coordinates: u = (value - initial) / step, so that one unit is
+// one initial step for every kind of parameter.
+struct Search {
+  CostFunction* cost;
+  const CalibrateOptions* options;
+  std::vector<int> free;  // parameter index of each search coordinate
+  std::array<double, kNumParams> initial, step;
+  CalibrationReport* report;
+  Calibration best;
+  double best_cost = std::numeric_limits<double>::infinity();
+  CostEvaluation best_evaluation;
+  int round = 0;
+  std::exception_ptr error;
+
+  Calibration at(const double* u) const {
+    auto v = initial;
+    for (std::size_t k = 0; k < free.size(); ++k) v[free[k]] += u[k] * step[free[k]];
+    return Calibration::from_array(v);
+  }
+
+  double evaluate(const double* u) {
+    const Calibration c = at(u);
+    const CostEvaluation e = cost->evaluate(c);
+    ++report->evaluations;
+    report->seconds_in_cost += e.seconds;
+    if (e.cost < best_cost) {
+      best_cost = e.cost;
+      best = c;
+      best_evaluation = e;
+    }
+    if (options->progress) {
+      options->progress({report->evaluations, round, c, e.cost, best_cost});
+    }
+    return e.cost;
+  }
+
+  static double objective(unsigned n, const double* u, double* grad, void* data) {
+    (void)n;
+    (void)grad;  // derivative-free
+    auto* self = static_cast<Search*>(data);
+    try {
+      return self->evaluate(u);
+    } catch (...) {
+      self->error = std::current_exception();
+      throw nlopt::forced_stop();
+    }
+  }
+};
+
+}  // namespace
+
+CalibrationReport calibrate(CostFunction& cost, const CalibrateOptions& options) {
+  std::string why;
+  if (!options.IsValid(&why)) throw Error("invalid calibration options: " + why);
+  const auto start = std::chrono::steady_clock::now();
+
+  CalibrationReport report;
+  report.initial = options.initial;
+  Search search;
+  search.cost = &cost;
+  search.options = &options;
+  search.initial = options.initial.to_array();
+  search.report = &report;
+  const double steps[] = {options.step_translation, options.step_translation,
+                          options.step_translation, options.step_rotation,
+                          options.step_rotation,    options.step_rotation,
+                          options.step_scale * options.initial.scale, options.step_time_offset};
+  const double bounds[] = {options.max_translation, options.max_translation,
+                           options.max_translation, options.max_rotation,
+                           options.max_rotation,    options.max_rotation,
+                           options.max_scale_change * options.initial.scale,
+                           options.max_time_offset};
+  std::vector<double> lower, upper;
+  for (int p = 0; p < kNumParams; ++p) {
+    search.step[p] = steps[p];
+    if (!options.free[p]) continue;
+    search.free.push_back(p);
+    lower.push_back(-bounds[p] / steps[p]);
+    upper.push_back(bounds[p] / steps[p]);
+  }
+  const unsigned n = static_cast<unsigned>(search.free.size());
+
+  cost.resolve_radius(options.initial);
+  std::vector<double> u(n, 0.0);
+  report.initial_cost = search.evaluate(u.data());
+
+  double step = 1.0;
+  for (int round = 0; round <= options.restarts; ++round) {
+    const int left = options.max_evaluations - report.evaluations;
+    if (left <= 0) {
+      report.termination = "maxeval reached";
+      break;
+    }
+    search.round = round;
+    report.rounds = round + 1;
+    const double before = search.best_cost;
+    // Start each round from the best point so far.
+    const auto best = search.best.to_array();
+    for (unsigned k = 0; k < n; ++k) {
+      const int p = search.free[k];
+      u[k] = (best[p] - search.initial[p]) / search.step[p];
+    }
+    nlopt::opt opt(nlopt::LN_BOBYQA, n);
+    opt.set_lower_bounds(lower);
+    opt.set_upper_bounds(upper);
+    opt.set_min_objective(&Search::objective, &search);
+    opt.set_xtol_abs(options.xtol);
+    opt.set_maxeval(left);
+    // BOBYQA wants its initial trust region to fit inside the box.
+    std::vector<double> initial_step(n);
+    for (unsigned k = 0; k < n; ++k) initial_step[k] = std::min(step, 0.45 * (upper[k] - lower[k]));
+    opt.set_initial_step(initial_step);
+    double value = 0;
+    try {
+      report.termination = result_name(opt.optimize(u, value));
+    } catch (const nlopt::forced_stop&) {
+      if (search.error) std::rethrow_exception(search.error);
+      report.termination = "forced stop";
+    } catch (const nlopt::roundoff_limited&) {
+      report.termination = "roundoff limited";
+    } catch (const std::invalid_argument& e) {
+      throw Error(std::string("NLopt rejected the search setup: ") + e.what());
+    } catch (const std::bad_alloc&) {
+      throw Error("NLopt ran out of memory");
+    } catch (const std::runtime_error& e) {
+      if (search.error) std::rethrow_exception(search.error);
+      report.termination = std::string("failure (") + e.what() + ")";
+    }
+    if (!(search.best_cost < before)) break;  // this round found nothing better: done
+    step *= 0.5;
+  }
+
+  report.result = search.best;
+  report.final_cost = search.best_cost;
+  report.final_evaluation = search.best_evaluation;
+  report.converged = report.termination == "xtol reached" || report.termination == "ftol reached" ||
+                     report.termination == "success" || report.termination == "roundoff limited";
+  report.seconds =
+      std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
+  return report;
+}
+
+}  // namespace rqecal

@@ -1,0 +1,400 @@
+#include "cli/commands.hpp"
+
+#include <cmath>
+#include <cstdio>
+#include <filesystem>
+#include <memory>
+#include <sstream>
+
+#include <nlohmann/json.hpp>
+
+#include "rqecal/calibrate.hpp"
+#include "rqecal/cost.hpp"
+#include "rqecal/error.hpp"
+#include "rqecal/io.hpp"
+#include "rqecal/simulate.hpp"
+
+namespace rqecal::cli {
+namespace {
+
+using nlohmann::json;
+
+std::vector<std::string> split_list(const std::string& text) {
+  std::vector<std::string> items;
+  std::stringstream in(text);
+  std::string item;
+  while (std::getline(in, item, ',')) {
+    const auto b = item.find_first_not_of(" \t"), e = item.find_last_not_of(" \t");
+    items.push_back(b == std::string::npos ? "" : item.substr(b, e - b + 1));
+  }
+  return items;
+}
+
+// "x,y,z,roll,pitch,yaw[,scale]" with angles in degrees.
+Calibration parse_calibration(const std::string& flag, const std::string& text,
+                              bool scale_optional) {
+  const std::string expected =
+      scale_optional ? "6 or 7 comma-separated numbers x,y,z,roll,pitch,yaw[,scale] (m, deg)"
+                     : "7 comma-separated numbers x,y,z,roll,pitch,yaw,scale (m, deg)";
+  const auto items = split_list(text);
+  if (items.size() != 7 && !(scale_optional && items.size() == 6)) {
+    throw Error(flag + ": expected " + expected + ", got " + std::to_string(items.size()) +
+                " in '" + text + "'");
+  }
+  std::array<double, kNumParams> v{0, 0, 0, 0, 0, 0, 1, 0};
+  for (std::size_t i = 0; i < items.size(); ++i) {
+    std::size_t used = 0;
+    double value = 0;
+    try {
+      value = std::stod(items[i], &used);
+    } catch (const std::exception&) {
+      used = 0;
+    }
+    if (used == 0 || used != items[i].size() || !std::isfinite(value)) {
+      throw Error(flag + ": " + param_name(static_cast<int>(i)) + " '" + items[i] +
+                  "' is not a finite number; expected " + expected);
+    }
+    v[i] = value;
+  }
+  if (!(v[kScale] > 0)) throw Error(flag + ": scale must be positive");
+  for (int p = kRoll; p <= kYaw; ++p) v[p] = deg2rad(v[p]);
+  return Calibration::from_array(v);
+}
+
+json calibration_json(const Calibration& c) {
+  return {{"x", c.x},
+          {"y", c.y},
+          {"z", c.z},
+          {"roll", rad2deg(c.roll)},
+          {"pitch", rad2deg(c.pitch)},
+          {"yaw", rad2deg(c.yaw)},
+          {"scale", c.scale},
+          {"time_offset", c.time_offset}};
+}
+
+// Flags shared by `cost` and `calibrate`.
+struct CostFlags {
+  std::string poses, scans, backend = "opencl", device;
+  CostOptions options;
+  double pose_sigma_rot_deg = 0;
+
+  void add(CLI::App* cmd) {
+    cmd->add_option("--poses", poses, "Egomotion poses, TUM text: t tx ty tz qx qy qz qw")
+        ->required();
+    cmd->add_option("--scans", scans,
+                    "Lidar scans, one per line: t angle_min angle_increment range_min range_max "
+                    "r_0 ... (rad, m)")
+        ->required();
+    cmd->add_option("--sigma", options.sigma, "Kernel standard deviation, m")
+        ->capture_default_str();
+    cmd->add_option("--radius", options.radius,
+                    "Neighbour radius, m (default: 3 x the largest standard deviation of a pair "
+                    "kernel, sqrt(2 sigma^2 + 2 max lambda(Sigma_i)))");
+    cmd->add_option("--pose-sigma-pos", options.pose_sigma_pos,
+                    "Pose position standard deviation, egomotion units")
+        ->capture_default_str();
+    cmd->add_option("--pose-sigma-rot-deg", pose_sigma_rot_deg,
+                    "Pose rotation standard deviation, degrees")
+        ->capture_default_str();
+    cmd->add_option("--backend", backend, "Cost backend")
+        ->check(CLI::IsMember({"cpu", "opencl"}))
+        ->capture_default_str();
+    cmd->add_option("--device", device,
+                    "OpenCL device: P:D indices or part of its name (default: "
+                    "$RQECAL_OPENCL_DEVICE, else the first with double precision)");
+  }
+
+  CostOptions cost_options() const {
+    CostOptions o = options;
+    o.pose_sigma_rot = deg2rad(pose_sigma_rot_deg);
+    std::string why;
+    if (!o.IsValid(&why)) throw Error(why);
+    return o;
+  }
+
+  std::unique_ptr<CostBackend> make() const {
+    OpenClOptions cl;
+    cl.device = device;
+    return make_backend(backend, cl);
+  }
+};
+
+void print_json(const json& j) { std::printf("%s\n", j.dump(2).c_str()); }
+
+}  // namespace
+
+void add_cost_command(CLI::App& app) {
+  auto* cmd = app.add_subcommand("cost", "Evaluate the cost of one calibration");
+  auto flags = std::make_shared<CostFlags>();
+  auto calib = std::make_shared<std::string>();
+  auto time_offset = std::make_shared<double>(0);
+  auto as_json = std::make_shared<bool>(false);
+  flags->add(cmd);
+  cmd->add_option("--calib", *calib, "Calibration x,y,z,roll,pitch,yaw,scale (m, deg, m/unit)")
+      ->required();
+  cmd->add_option("--time-offset", *time_offset,
+                  "Time offset, s: a scan stamped t uses the pose at t + offset")
+      ->capture_default_str();
+  cmd->add_flag("--json", *as_json, "Print one JSON object");
+  cmd->callback([=] {
+    Calibration c = parse_calibration("--calib", *calib, false);
+    c.time_offset = *time_offset;
+    if (!std::isfinite(c.time_offset)) throw Error("--time-offset must be finite");
+    const CostOptions options = flags->cost_options();
+    const Trajectory trajectory = load_tum_poses(flags->poses);
+    const LidarLog log = load_scans(flags->scans);
+    CostFunction cost(log, trajectory, options, flags->make());
+    cost.resolve_radius(c);
+    // One evaluation warms up the device (buffers, first launch); the reported one is the second.
+    cost.evaluate(c);
+    const CostEvaluation e = cost.evaluate(c);
+    if (*as_json) {
+      print_json({{"points", e.points},
+                  {"pairs", e.pairs},
+                  {"sum", e.sum},
+                  {"cost", e.cost},
+                  {"entropy", e.entropy},
+                  {"seconds", e.seconds},
+                  {"radius", e.radius},
+                  {"sigma", options.sigma},
+                  {"scans_used", e.scans_used},
+                  {"scans_dropped", e.scans_dropped},
+                  {"backend", cost.backend().name()},
+                  {"device", cost.backend().device()}});
+    } else {
+      std::printf(
+          "points %zu, pairs %llu within r = %.6g m, scans %zu used, %zu dropped\n"
+          "sum %.17g\ncost %.17g\nentropy %.12g nats\n%.4f s on %s (%s)\n",
+          e.points, static_cast<unsigned long long>(e.pairs), e.radius, e.scans_used,
+          e.scans_dropped, e.sum, e.cost, e.entropy, e.seconds, cost.backend().name().c_str(),
+          cost.backend().device().c_str());
+    }
+  });
+}
+
+void add_calibrate_command(CLI::App& app) {
+  auto* cmd = app.add_subcommand("calibrate", "Find the calibration that minimises the cost");
+  auto flags = std::make_shared<CostFlags>();
+  flags->add(cmd);
+  struct Args {
+    std::string init, estimate, fix, out;
+    CalibrateOptions options;
+    double max_rotation_deg = 20, step_rotation_deg = 2, time_offset = 0, skin = -1;
+    bool quiet = false;
+  };
+  auto a = std::make_shared<Args>();
+  cmd->add_option("--init", a->init,
+                  "Initial guess x,y,z,roll,pitch,yaw[,scale] (m, deg; scale defaults to 1)")
+      ->required();
+  cmd->add_option("--init-time-offset", a->time_offset, "Initial time offset, s")
+      ->capture_default_str();
+  cmd->add_option("--estimate", a->estimate,
+                  "Also estimate these, comma-separated: scale, time_offset (held otherwise)");
+  cmd->add_option("--fix", a->fix,
+                  "Hold these at their initial values, comma-separated: x, y, z, roll, pitch, yaw");
+  cmd->add_option("--out", a->out, "Write the result as JSON here");
+  cmd->add_option("--max-translation", a->options.max_translation,
+                  "Search box half-width for x, y, z, m")
+      ->capture_default_str();
+  cmd->add_option("--max-rotation-deg", a->max_rotation_deg,
+                  "Search box half-width for roll, pitch, yaw, degrees")
+      ->capture_default_str();
+  cmd->add_option("--max-scale-change", a->options.max_scale_change,
+                  "Search box half-width for the scale, relative")
+      ->capture_default_str();
+  cmd->add_option("--max-time-offset", a->options.max_time_offset,
+                  "Search box half-width for the time offset, s")
+      ->capture_default_str();
+  cmd->add_option("--step-translation", a->options.step_translation, "Initial step, m")
+      ->capture_default_str();
+  cmd->add_option("--step-rotation-deg", a->step_rotation_deg, "Initial step, degrees")
+      ->capture_default_str();
+  cmd->add_option("--max-evals", a->options.max_evaluations, "Most cost evaluations")
+      ->capture_default_str();
+  cmd->add_option("--restarts", a->options.restarts,
+                  "Further search rounds from the best point, each with half the step")
+      ->capture_default_str();
+  cmd->add_option("--skin", a->skin,
+                  "Neighbour-list skin, m: pairs are searched within radius + skin and reused "
+                  "while no point moved more than skin/2 (default: radius / 2; 0: search every "
+                  "evaluation)");
+  cmd->add_flag("--quiet", a->quiet, "No progress on stderr");
+  cmd->callback([=] {
+    CalibrateOptions options = a->options;
+    options.initial = parse_calibration("--init", a->init, true);
+    options.initial.time_offset = a->time_offset;
+    options.max_rotation = deg2rad(a->max_rotation_deg);
+    options.step_rotation = deg2rad(a->step_rotation_deg);
+    for (const std::string& name : a->estimate.empty() ? std::vector<std::string>{}
+                                                       : split_list(a->estimate)) {
+      if (name != "scale" && name != "time_offset") {
+        throw Error("--estimate: unknown parameter '" + name + "' (expected scale, time_offset)");
+      }
+      options.free[param_index(name)] = true;
+    }
+    for (const std::string& name :
+         a->fix.empty() ? std::vector<std::string>{} : split_list(a->fix)) {
+      const int p = param_index(name);
+      if (p < 0 || p > kYaw) {
+        throw Error("--fix: unknown parameter '" + name +
+                    "' (expected x, y, z, roll, pitch, yaw)");
+      }
+      options.free[p] = false;
+    }
+    std::string why;
+    if (!options.IsValid(&why)) throw Error(why);
+    const CostOptions cost_options = flags->cost_options();
+    const Trajectory trajectory = load_tum_poses(flags->poses);
+    const LidarLog log = load_scans(flags->scans);
+    CostFunction cost(log, trajectory, cost_options, flags->make());
+    const double radius = cost.resolve_radius(options.initial);
+    cost.set_skin(a->skin >= 0 ? a->skin : 0.5 * radius);
+    if (!a->quiet) {
+      options.progress = [](const CalibrationProgress& p) {
+        if (p.evaluation % 20 == 0) {
+          std::fprintf(stderr, "  evaluation %4d  round %d  cost %.10g  best %.10g\n",
+                       p.evaluation, p.round, p.cost, p.best_cost);
+        }
+      };
+    }
+    const CalibrationReport r = calibrate(cost, options);
+
+    std::vector<std::string> fixed;
+    for (int p = 0; p < kNumParams; ++p) {
+      if (!options.free[p]) fixed.push_back(param_name(p));
+    }
+    const Eigen::Matrix4d T = r.result.T_C_L().matrix();
+    json matrix = json::array();
+    for (int i = 0; i < 4; ++i) matrix.push_back({T(i, 0), T(i, 1), T(i, 2), T(i, 3)});
+    const Eigen::Quaterniond q(r.result.R_C_L());
+    const json out = {{"calibration", calibration_json(r.result)},
+                      {"T_C_L", matrix},
+                      {"quaternion_xyzw", {q.x(), q.y(), q.z(), q.w()}},
+                      {"initial", calibration_json(r.initial)},
+                      {"initial_cost", r.initial_cost},
+                      {"final_cost", r.final_cost},
+                      {"evaluations", r.evaluations},
+                      {"rounds", r.rounds},
+                      {"seconds", r.seconds},
+                      {"seconds_in_cost", r.seconds_in_cost},
+                      {"termination", r.termination},
+                      {"converged", r.converged},
+                      {"fixed", fixed},
+                      {"backend", cost.backend().name()},
+                      {"device", cost.backend().device()},
+                      {"points", r.final_evaluation.points},
+                      {"pairs", r.final_evaluation.pairs},
+                      {"scans_used", r.final_evaluation.scans_used},
+                      {"scans_dropped", r.final_evaluation.scans_dropped},
+                      {"radius", radius},
+                      {"sigma", cost_options.sigma},
+                      {"pose_sigma_pos", cost_options.pose_sigma_pos},
+                      {"pose_sigma_rot_deg", flags->pose_sigma_rot_deg},
+                      {"neighbour_searches", cost.neighbour_searches()}};
+    if (!a->out.empty()) write_text_file(a->out, out.dump(2) + "\n");
+
+    const Calibration& c = r.result;
+    std::printf(
+        "calibration (T_C_L, lidar in the egomotion frame):\n"
+        "  x %.4f m  y %.4f m  z %.4f m\n"
+        "  roll %.3f deg  pitch %.3f deg  yaw %.3f deg\n"
+        "  scale %.5f  time offset %.4f s\n"
+        "%s\n"
+        "%zu points, %llu pairs, r = %.4g m, %zu scans (%zu dropped), %s on %s\n",
+        c.x, c.y, c.z, rad2deg(c.roll), rad2deg(c.pitch), rad2deg(c.yaw), c.scale, c.time_offset,
+        r.BriefReport().c_str(), r.final_evaluation.points,
+        static_cast<unsigned long long>(r.final_evaluation.pairs), radius,
+        r.final_evaluation.scans_used, r.final_evaluation.scans_dropped,
+        cost.backend().name().c_str(), cost.backend().device().c_str());
+    if (!a->out.empty()) std::printf("wrote %s\n", a->out.c_str());
+  });
+}
+
+void add_devices_command(CLI::App& app) {
+  auto* cmd = app.add_subcommand("devices", "List the OpenCL platforms and devices");
+  cmd->callback([] {
+    const auto devices = list_opencl_devices();
+    if (devices.empty()) {
+      throw Error("no OpenCL platform or device found (install pocl-opencl-icd for the CPU)");
+    }
+    for (const auto& d : devices) {
+      std::printf("%d:%d  %-4s %s  [%s]  %u compute units, %.1f GiB, double precision: %s\n",
+                  d.platform, d.device, d.type.c_str(), d.device_name.c_str(),
+                  d.platform_name.c_str(), d.compute_units,
+                  static_cast<double>(d.global_memory) / (1024.0 * 1024.0 * 1024.0),
+                  d.double_precision ? "yes" : "no");
+    }
+  });
+}
+
+void add_simulate_command(CLI::App& app) {
+  auto* cmd = app.add_subcommand("simulate", "Simulate a lidar and egomotion log");
+  auto o = std::make_shared<SimOptions>();
+  auto out = std::make_shared<std::string>();
+  auto truth = std::make_shared<std::string>();
+  auto fov_deg = std::make_shared<double>(240), beam_deg = std::make_shared<double>(0.25);
+  auto rot_noise_deg = std::make_shared<double>(1), init_rot_deg = std::make_shared<double>(5);
+  auto time_offset = std::make_shared<double>(0);
+  cmd->add_option("--env", o->env, "Environment")
+      ->check(CLI::IsMember(sim_environments()))
+      ->capture_default_str();
+  cmd->add_option("--seed", o->seed, "Random seed")->capture_default_str();
+  cmd->add_option("--duration", o->duration, "Log length, s")->capture_default_str();
+  cmd->add_option("--out", *out, "Output folder (poses.txt, scans.txt, truth.json)")->required();
+  cmd->add_option("--truth", *truth, "True calibration x,y,z,roll,pitch,yaw,scale (m, deg)");
+  cmd->add_option("--time-offset", *time_offset, "True time offset, s")->capture_default_str();
+  cmd->add_option("--lidar-rate", o->lidar_rate, "Scans per second, Hz")->capture_default_str();
+  cmd->add_option("--fov-deg", *fov_deg, "Field of view, degrees")->capture_default_str();
+  cmd->add_option("--beam-deg", *beam_deg, "Angle between beams, degrees")->capture_default_str();
+  cmd->add_option("--range-max", o->range_max, "Maximum range, m")->capture_default_str();
+  cmd->add_option("--range-noise", o->range_noise, "Range noise std deviation, m")
+      ->capture_default_str();
+  cmd->add_option("--pose-rate", o->pose_rate, "Poses per second, Hz")->capture_default_str();
+  cmd->add_option("--pose-noise-pos", o->pose_noise_pos, "Pose position noise, m")
+      ->capture_default_str();
+  cmd->add_option("--pose-noise-rot-deg", *rot_noise_deg, "Pose rotation noise, degrees")
+      ->capture_default_str();
+  cmd->add_option("--init-translation", o->init_translation,
+                  "Initial-guess perturbation per axis, m")
+      ->capture_default_str();
+  cmd->add_option("--init-rotation-deg", *init_rot_deg,
+                  "Initial-guess perturbation per axis, degrees")
+      ->capture_default_str();
+  cmd->add_option("--init-scale", o->init_scale, "Initial-guess scale perturbation, relative")
+      ->capture_default_str();
+  cmd->callback([=] {
+    SimOptions options = *o;
+    if (!truth->empty()) options.truth = parse_calibration("--truth", *truth, false);
+    options.truth.time_offset = *time_offset;
+    options.field_of_view = deg2rad(*fov_deg);
+    options.beam_step = deg2rad(*beam_deg);
+    options.pose_noise_rot = deg2rad(*rot_noise_deg);
+    options.init_rotation = deg2rad(*init_rot_deg);
+    const SimLog log = simulate(options);
+    const std::string dir = *out;
+    std::error_code ec;
+    std::filesystem::create_directories(dir, ec);
+    if (ec) throw Error(dir + ": cannot create the output folder: " + ec.message());
+    write_tum_poses(dir + "/poses.txt", log.poses);
+    write_scans(dir + "/scans.txt", log.scans);
+    const json truth_json = {
+        {"calibration", calibration_json(log.truth)},
+        {"initial", calibration_json(log.initial)},
+        {"env", options.env},
+        {"seed", options.seed},
+        {"duration", options.duration},
+        {"lidar", {{"rate_hz", options.lidar_rate},
+                   {"fov_deg", *fov_deg},
+                   {"beam_deg", *beam_deg},
+                   {"range_max", options.range_max},
+                   {"range_noise", options.range_noise}}},
+        {"poses", {{"rate_hz", options.pose_rate},
+                   {"noise_pos", options.pose_noise_pos},
+                   {"noise_rot_deg", *rot_noise_deg}}}};
+    write_text_file(dir + "/truth.json", truth_json.dump(2) + "\n");
+    std::printf("wrote %s/poses.txt (%zu poses), scans.txt (%zu scans), truth.json\n",
+                dir.c_str(), log.poses.size(), log.scans.size());
+  });
+}
+
+}  // namespace rqecal::cli

@@ -1,0 +1,55 @@
+#include "rqecal/cloud.hpp"
+
+namespace rqecal {
+
+Matrix6d pose_covariance(double sigma_pos, double sigma_rot) {
+  Matrix6d Q = Matrix6d::Zero();
+  Q.diagonal() << Eigen::Vector3d::Constant(sigma_pos * sigma_pos),
+      Eigen::Vector3d::Constant(sigma_rot * sigma_rot);
+  return Q;
+}
+
+Eigen::Matrix<double, 3, 6> point_jacobian(const Eigen::Matrix3d& R_k, const Eigen::Vector3d& q,
+                                           double scale) {
+  Eigen::Matrix<double, 3, 6> J;
+  J.leftCols<3>() = scale * Eigen::Matrix3d::Identity();
+  J.rightCols<3>() = -skew(R_k * q);  // d(Exp(dtheta) R_k q) / d dtheta at 0
+  return J;
+}
+
+void project(const LidarLog& log, const Trajectory& trajectory, const Calibration& calib,
+             const Matrix6d& Q, WorldCloud* cloud) {
+  cloud->p_G.clear();
+  cloud->cov.clear();
+  cloud->scan.clear();
+  cloud->scans_used = 0;
+  cloud->scans_dropped = 0;
+  const Eigen::Matrix3d R_C_L = calib.R_C_L();
+  const Eigen::Vector3d t_C_L = calib.t_C_L();
+  const bool has_covariance = !Q.isZero(0);
+  for (std::size_t k = 0; k < log.num_scans(); ++k) {
+    Eigen::Quaterniond q_G_C;
+    Eigen::Vector3d t_G_C;
+    if (!trajectory.interpolate(log.stamps[k] + calib.time_offset, &q_G_C, &t_G_C)) {
+      ++cloud->scans_dropped;
+      continue;
+    }
+    ++cloud->scans_used;
+    const Eigen::Matrix3d R_k = q_G_C.toRotationMatrix();
+    const Eigen::Vector3d origin = calib.scale * t_G_C;
+    for (std::size_t n = log.scan_begin[k]; n < log.scan_begin[k + 1]; ++n) {
+      const Eigen::Vector3d q = R_C_L * log.points_L[n] + t_C_L;
+      cloud->p_G.push_back(origin + R_k * q);
+      cloud->scan.push_back(static_cast<std::uint32_t>(k));
+      SymMat3 c{0, 0, 0, 0, 0, 0};
+      if (has_covariance) {
+        const Eigen::Matrix<double, 3, 6> J = point_jacobian(R_k, q, calib.scale);
+        const Eigen::Matrix3d S = J * Q * J.transpose();
+        c = {S(0, 0), S(0, 1), S(0, 2), S(1, 1), S(1, 2), S(2, 2)};
+      }
+      cloud->cov.push_back(c);
+    }
+  }
+}
+
+}  // namespace rqecal

@@ -1,0 +1,121 @@
+#include "rqecal/cost.hpp"
+
+#include <chrono>
+#include <cmath>
+
+#include <Eigen/Eigenvalues>
+
+#include "rqecal/error.hpp"
+
+namespace rqecal {
+
+bool CostOptions::IsValid(std::string* why) const {
+  auto bad = [why](const std::string& what) {
+    if (why) *why = what;
+    return false;
+  };
+  if (!(sigma > 0) || !std::isfinite(sigma)) return bad("sigma must be positive");
+  if (!(radius >= 0) || !std::isfinite(radius)) return bad("radius must be positive (or 0: auto)");
+  if (!(radius_stddevs > 0) || !std::isfinite(radius_stddevs)) {
+    return bad("radius_stddevs must be positive");
+  }
+  if (!(pose_sigma_pos >= 0) || !std::isfinite(pose_sigma_pos)) {
+    return bad("pose_sigma_pos must not be negative");
+  }
+  if (!(pose_sigma_rot >= 0) || !std::isfinite(pose_sigma_rot)) {
+    return bad("pose_sigma_rot must not be negative");
+  }
+  return true;
+}
+
+CostFunction::CostFunction(const LidarLog& log, const Trajectory& trajectory,
+                           const CostOptions& options, std::unique_ptr<CostBackend> backend)
+    : log_(log),
+      trajectory_(trajectory),
+      options_(options),
+      Q_(pose_covariance(options.pose_sigma_pos, options.pose_sigma_rot)),
+      backend_(std::move(backend)) {
+  std::string why;
+  if (!options_.IsValid(&why)) throw Error("invalid cost options: " + why);
+  if (!backend_) throw Error("no cost backend");
+  if (trajectory_.empty()) throw Error("no poses");
+}
+
+namespace {
+
+void require_overlap(const WorldCloud& cloud, const LidarLog& log, const Trajectory& trajectory,
+                     const Calibration& calib) {
+  if (cloud.size() > 0) return;
+  char buf[256];
+  std::snprintf(buf, sizeof buf,
+                "no scan lies within the pose time span [%.6f, %.6f] s (scan stamps %.6f to "
+                "%.6f s, time offset %.6f s)",
+                trajectory.begin_time(), trajectory.end_time(),
+                log.num_scans() ? log.stamps.front() : 0.0,
+                log.num_scans() ? log.stamps.back() : 0.0, calib.time_offset);
+  throw Error(cloud.scans_used == 0 ? buf : "no lidar returns in the scans that overlap the poses");
+}
+
+double largest_eigenvalue(const SymMat3& c) {
+  Eigen::Matrix3d S;
+  S << c[0], c[1], c[2], c[1], c[3], c[4], c[2], c[4], c[5];
+  Eigen::SelfAdjointEigenSolver<Eigen::Matrix3d> solver;
+  solver.computeDirect(S, Eigen::EigenvaluesOnly);
+  return solver.eigenvalues()(2);
+}
+
+}  // namespace
+
+double CostFunction::resolve_radius(const Calibration& reference) {
+  if (options_.radius > 0) return radius_ = options_.radius;
+  project(log_, trajectory_, reference, Q_, &cloud_);
+  require_overlap(cloud_, log_, trajectory_, reference);
+  double lambda = 0;
+  if (!Q_.isZero(0)) {
+    for (const SymMat3& c : cloud_.cov) lambda = std::max(lambda, largest_eigenvalue(c));
+  }
+  const double s2 = options_.sigma * options_.sigma;
+  return radius_ = options_.radius_stddevs * std::sqrt(2 * s2 + 2 * lambda);
+}
+
+bool CostFunction::candidates_valid() const {
+  if (skin_ <= 0 || candidates_at_.size() != cloud_.size()) return false;
+  if (candidates_scans_ != cloud_.scan) return false;  // another set of scans overlaps the poses
+  const double limit = 0.25 * skin_ * skin_;           // (skin / 2)^2
+  for (std::size_t i = 0; i < cloud_.size(); ++i) {
+    if ((cloud_.p_G[i] - candidates_at_[i]).squaredNorm() > limit) return false;
+  }
+  return true;
+}
+
+CostEvaluation CostFunction::evaluate(const Calibration& calib) {
+  if (radius_ == 0) resolve_radius(calib);
+  const auto start = std::chrono::steady_clock::now();
+  project(log_, trajectory_, calib, Q_, &cloud_);
+  require_overlap(cloud_, log_, trajectory_, calib);
+  if (!candidates_valid()) {
+    radius_pairs(cloud_.p_G, radius_ + std::max(skin_, 0.0), &candidates_);
+    if (skin_ > 0) {
+      candidates_at_ = cloud_.p_G;
+      candidates_scans_ = cloud_.scan;
+    }
+    ++neighbour_searches_;
+  }
+  const KernelSums sums = backend_->sum(cloud_, candidates_, radius_, options_.sigma);
+  const auto stop = std::chrono::steady_clock::now();
+
+  CostEvaluation e;
+  e.points = cloud_.size();
+  e.pairs = sums.pairs;
+  e.scans_used = cloud_.scans_used;
+  e.scans_dropped = cloud_.scans_dropped;
+  e.sum = sums.pair_sum + sums.self_sum;
+  e.cost = -e.sum;
+  const double m = static_cast<double>(e.points);
+  e.entropy = -std::log((2 * sums.pair_sum + sums.self_sum) / (m * m));
+  e.radius = radius_;
+  e.seconds = std::chrono::duration<double>(stop - start).count();
+  return e;
+}
+
+}  // namespace rqecal

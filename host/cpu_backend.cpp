@@ -1,0 +1,59 @@
+// The reference backend: a plain double-precision loop, the oracle for the OpenCL engine.
+#include <cmath>
+
+#include "rqecal/backend.hpp"
+#include "rqecal/error.hpp"
+
+namespace rqecal {
+namespace {
+
+constexpr double kTwoPiCubed = 248.05021344239853;  // (2 pi)^3
+
+// N(d; S) for S = A + B + s2 I, from the adjugate: d^T S^-1 d = d^T adj(S) d / det S.
+double gaussian(const Eigen::Vector3d& d, const SymMat3& A, const SymMat3& B, double s2) {
+  const double xx = A[0] + B[0] + s2, xy = A[1] + B[1], xz = A[2] + B[2];
+  const double yy = A[3] + B[3] + s2, yz = A[4] + B[4], zz = A[5] + B[5] + s2;
+  const double c_xx = yy * zz - yz * yz, c_xy = xz * yz - xy * zz, c_xz = xy * yz - xz * yy;
+  const double c_yy = xx * zz - xz * xz, c_yz = xy * xz - xx * yz, c_zz = xx * yy - xy * xy;
+  const double det = xx * c_xx + xy * c_xy + xz * c_xz;
+  const double quad = d.x() * (c_xx * d.x() + c_xy * d.y() + c_xz * d.z()) +
+                      d.y() * (c_xy * d.x() + c_yy * d.y() + c_yz * d.z()) +
+                      d.z() * (c_xz * d.x() + c_yz * d.y() + c_zz * d.z());
+  return std::exp(-0.5 * quad / det) / std::sqrt(kTwoPiCubed * det);
+}
+
+class CpuBackend final : public CostBackend {
+ public:
+  std::string name() const override { return "cpu"; }
+  std::string device() const override { return "host (reference, double, 1 thread)"; }
+
+  KernelSums sum(const WorldCloud& cloud, const PairList& candidates, double radius,
+                 double sigma) override {
+    const double s2 = 2 * sigma * sigma;
+    const double r2 = radius * radius;
+    KernelSums sums;
+    for (std::size_t n = 0; n < candidates.size(); ++n) {
+      const std::uint32_t i = candidates.first[n], j = candidates.second[n];
+      const Eigen::Vector3d d = cloud.p_G[i] - cloud.p_G[j];
+      if (d.squaredNorm() > r2) continue;
+      sums.pair_sum += gaussian(d, cloud.cov[i], cloud.cov[j], s2);
+      ++sums.pairs;
+    }
+    for (std::size_t i = 0; i < cloud.size(); ++i) {
+      sums.self_sum += gaussian(Eigen::Vector3d::Zero(), cloud.cov[i], cloud.cov[i], s2);
+    }
+    return sums;
+  }
+};
+
+}  // namespace
+
+std::unique_ptr<CostBackend> make_cpu_backend() { return std::make_unique<CpuBackend>(); }
+
+std::unique_ptr<CostBackend> make_backend(const std::string& name, const OpenClOptions& opencl) {
+  if (name == "cpu") return make_cpu_backend();
+  if (name == "opencl") return make_opencl_backend(opencl);
+  throw Error("unknown backend '" + name + "' (expected cpu or opencl)");
+}
+
+}  // namespace rqecal

@@ -1,0 +1,305 @@
+// The OpenCL engine: per-point data and pair lists live on the device; kernels compute the
+// Gaussian pair sum and return one partial sum per work-group, added on the host in order.
+#define CL_HPP_TARGET_OPENCL_VERSION 120
+#define CL_HPP_MINIMUM_OPENCL_VERSION 120
+#define CL_HPP_ENABLE_EXCEPTIONS
+#include <CL/opencl.hpp>
+
+#include <algorithm>
+#include <cctype>
+#include <cstdlib>
+#include <functional>
+#include <map>
+#include <mutex>
+
+#include "opencl/embedded_kernels.hpp"
+#include "rqecal/backend.hpp"
+#include "rqecal/error.hpp"
+
+namespace rqecal {
+namespace {
+
+constexpr int kItemsPerWorkItem = 16;
+
+const char* cl_error_name(cl_int code) {
+  switch (code) {
+    case CL_DEVICE_NOT_FOUND: return "CL_DEVICE_NOT_FOUND";
+    case CL_DEVICE_NOT_AVAILABLE: return "CL_DEVICE_NOT_AVAILABLE";
+    case CL_MEM_OBJECT_ALLOCATION_FAILURE: return "CL_MEM_OBJECT_ALLOCATION_FAILURE";
+    case CL_OUT_OF_RESOURCES: return "CL_OUT_OF_RESOURCES";
+    case CL_OUT_OF_HOST_MEMORY: return "CL_OUT_OF_HOST_MEMORY";
+    case CL_BUILD_PROGRAM_FAILURE: return "CL_BUILD_PROGRAM_FAILURE";
+    case CL_INVALID_VALUE: return "CL_INVALID_VALUE";
+    case CL_INVALID_BUFFER_SIZE: return "CL_INVALID_BUFFER_SIZE";
+    case CL_INVALID_WORK_GROUP_SIZE: return "CL_INVALID_WORK_GROUP_SIZE";
+    case CL_INVALID_KERNEL_ARGS: return "CL_INVALID_KERNEL_ARGS";
+    case CL_PLATFORM_NOT_FOUND_KHR: return "CL_PLATFORM_NOT_FOUND_KHR (no OpenCL platform; "
+                                           "install pocl-opencl-icd)";
+    default: return "an OpenCL error";
+  }
+}
+
+[[noreturn]] void fail(const cl::Error& e) {
+  throw Error(std::string("OpenCL: ") + e.what() + " failed: " + cl_error_name(e.err()) + " (" +
+              std::to_string(e.err()) + ")");
+}
+
+std::vector<cl::Platform> platforms() {
+  std::vector<cl::Platform> list;
+  try {
+    cl::Platform::get(&list);
+  } catch (const cl::Error& e) {
+    if (e.err() == CL_PLATFORM_NOT_FOUND_KHR) return {};
+    fail(e);
+  }
+  return list;
+}
+
+bool has_double(const cl::Device& device) {
+  return device.getInfo<CL_DEVICE_DOUBLE_FP_CONFIG>() != 0;
+}
+
+std::string lower(std::string s) {
+  std::transform(s.begin(), s.end(), s.begin(), [](unsigned char c) { return std::tolower(c); });
+  return s;
+}
+
+cl::Device choose_device(std::string selector) {
+  if (selector.empty()) {
+    if (const char* env = std::getenv("RQECAL_OPENCL_DEVICE")) selector = env;
+  }
+  const auto all = list_opencl_devices();
+  if (all.empty()) throw Error("OpenCL: no device found (is pocl-opencl-icd installed?)");
+  int platform = -1, device = -1;
+  if (!selector.empty() && std::sscanf(selector.c_str(), "%d:%d", &platform, &device) != 2) {
+    platform = device = -1;
+  }
+  for (const auto& info : all) {
+    const bool match = selector.empty()  ? info.double_precision
+                       : platform >= 0   ? info.platform == platform && info.device == device
+                                         : lower(info.device_name).find(lower(selector)) !=
+                                             std::string::npos;
+    if (!match) continue;
+    if (!info.double_precision) {
+      throw Error("OpenCL: device '" + info.device_name + "' has no double precision");
+    }
+    std::vector<cl::Device> devices;
+    platforms()[info.platform].getDevices(CL_DEVICE_TYPE_ALL, &devices);
+    return devices[info.device];
+  }
+  throw Error(selector.empty() ? "OpenCL: no device with double precision"
+                               : "OpenCL: no device matches '" + selector +
+                                     "' (see `rqecal devices`)");
+}
+
+// Context, queue and built program for one device and build configuration, shared by all
+// backends in the process so each program is compiled once.
+struct Runtime {
+  cl::Context context;
+  cl::Device device;
+  cl::CommandQueue queue;
+  cl::Program program;
+};
+
+std::shared_ptr<Runtime> runtime_for(const cl::Device& device, int work_group_size) {
+  const std::string& source = opencl::embedded_kernels().at("rqe_sum.cl");
+  const std::string defines = "#define REAL double\n#define WG " + std::to_string(work_group_size) +
+                              "\n#define ITEMS " + std::to_string(kItemsPerWorkItem) + "\n";
+  const std::string key = std::to_string(reinterpret_cast<std::uintptr_t>(device()) ) + "|" +
+                          defines + "|" + std::to_string(std::hash<std::string>{}(source));
+  static std::mutex mutex;
+  static std::map<std::string, std::shared_ptr<Runtime>> cache;
+  std::lock_guard<std::mutex> lock(mutex);
+  if (auto it = cache.find(key); it != cache.end()) return it->second;
+
+  auto rt = std::make_shared<Runtime>();
+  rt->device = device;
+  rt->context = cl::Context(device);
+  rt->queue = cl::CommandQueue(rt->context, device);
+  rt->program = cl::Program(rt->context, defines + source);
+  try {
+    rt->program.build({device}, "-cl-std=CL1.2");
+  } catch (const cl::Error& e) {
+    const std::string log = rt->program.getBuildInfo<CL_PROGRAM_BUILD_LOG>(device);
+    throw Error(std::string("OpenCL: building rqe_sum.cl failed (") + cl_error_name(e.err()) +
+                "):\n" + log);
+  }
+  cache[key] = rt;
+  return rt;
+}
+
+class OpenClBackend final : public CostBackend {
+ public:
+  explicit OpenClBackend(const OpenClOptions& options) : wg_(options.work_group_size) {
+    if (wg_ <= 0 || (wg_ & (wg_ - 1)) != 0) {
+      throw Error("OpenCL: work-group size must be a power of two, got " + std::to_string(wg_));
+    }
+    try {
+      rt_ = runtime_for(choose_device(options.device), wg_);
+      pair_kernel_ = cl::Kernel(rt_->program, "pair_sum");
+      self_kernel_ = cl::Kernel(rt_->program, "self_sum");
+      device_name_ = rt_->device.getInfo<CL_DEVICE_NAME>();
+    } catch (const cl::Error& e) {
+      fail(e);
+    }
+  }
+
+  std::string name() const override { return "opencl"; }
+  std::string device() const override { return device_name_; }
+
+  KernelSums sum(const WorldCloud& cloud, const PairList& candidates, double radius,
+                 double sigma) override {
+    if (candidates.size() > std::numeric_limits<cl_uint>::max() ||
+        cloud.size() > std::numeric_limits<cl_uint>::max()) {
+      throw Error("OpenCL: too many points or pairs for one evaluation");
+    }
+    KernelSums sums;
+    if (cloud.size() == 0) return sums;
+    try {
+      const double s2 = 2 * sigma * sigma;
+      upload(cloud, candidates);
+      const auto n_pairs = static_cast<cl_uint>(candidates.size());
+      const auto n_points = static_cast<cl_uint>(cloud.size());
+      if (n_pairs > 0) {
+        const std::size_t groups = group_count(n_pairs);
+        ensure_partials(groups);
+        pair_kernel_.setArg(0, points_);
+        pair_kernel_.setArg(1, covariances_);
+        pair_kernel_.setArg(2, first_);
+        pair_kernel_.setArg(3, second_);
+        pair_kernel_.setArg(4, n_pairs);
+        pair_kernel_.setArg(5, radius * radius);
+        pair_kernel_.setArg(6, s2);
+        pair_kernel_.setArg(7, partial_sums_);
+        pair_kernel_.setArg(8, partial_counts_);
+        run(pair_kernel_, groups, &sums.pair_sum, &sums.pairs);
+      }
+      const std::size_t groups = group_count(n_points);
+      ensure_partials(groups);
+      self_kernel_.setArg(0, covariances_);
+      self_kernel_.setArg(1, n_points);
+      self_kernel_.setArg(2, s2);
+      self_kernel_.setArg(3, partial_sums_);
+      self_kernel_.setArg(4, partial_counts_);
+      std::uint64_t points = 0;
+      run(self_kernel_, groups, &sums.self_sum, &points);
+    } catch (const cl::Error& e) {
+      fail(e);
+    }
+    return sums;
+  }
+
+ private:
+  std::size_t group_count(std::size_t items) const {
+    const std::size_t per_group = static_cast<std::size_t>(wg_) * kItemsPerWorkItem;
+    return (items + per_group - 1) / per_group;
+  }
+
+  // Grows `buffer` to hold `bytes`; returns true when it was (re)allocated.
+  bool reserve(cl::Buffer* buffer, std::size_t* capacity, std::size_t bytes, cl_mem_flags flags) {
+    if (bytes <= *capacity && (*buffer)() != nullptr) return false;
+    *capacity = std::max<std::size_t>(bytes, 64);
+    *buffer = cl::Buffer(rt_->context, flags, *capacity);
+    return true;
+  }
+
+  void upload(const WorldCloud& cloud, const PairList& candidates) {
+    const std::size_t point_bytes = cloud.size() * 3 * sizeof(double);
+    const std::size_t cov_bytes = cloud.size() * 6 * sizeof(double);
+    reserve(&points_, &points_capacity_, point_bytes, CL_MEM_READ_ONLY);
+    reserve(&covariances_, &covariances_capacity_, cov_bytes, CL_MEM_READ_ONLY);
+    rt_->queue.enqueueWriteBuffer(points_, CL_FALSE, 0, point_bytes, cloud.p_G.front().data());
+    rt_->queue.enqueueWriteBuffer(covariances_, CL_FALSE, 0, cov_bytes, cloud.cov.front().data());
+    // Pair lists change only when the neighbour search runs again.
+    const std::size_t pair_bytes = candidates.size() * sizeof(cl_uint);
+    bool grown = reserve(&first_, &first_capacity_, pair_bytes, CL_MEM_READ_ONLY);
+    grown = reserve(&second_, &second_capacity_, pair_bytes, CL_MEM_READ_ONLY) || grown;
+    if (candidates.size() > 0 && (grown || &candidates != uploaded_list_ ||
+                                  candidates.version != uploaded_version_)) {
+      rt_->queue.enqueueWriteBuffer(first_, CL_FALSE, 0, pair_bytes, candidates.first.data());
+      rt_->queue.enqueueWriteBuffer(second_, CL_FALSE, 0, pair_bytes, candidates.second.data());
+      uploaded_list_ = &candidates;
+      uploaded_version_ = candidates.version;
+    }
+  }
+
+  void ensure_partials(std::size_t groups) {
+    reserve(&partial_sums_, &partial_sums_capacity_, groups * sizeof(double), CL_MEM_WRITE_ONLY);
+    reserve(&partial_counts_, &partial_counts_capacity_, groups * sizeof(cl_uint),
+            CL_MEM_WRITE_ONLY);
+  }
+
+  void run(cl::Kernel& kernel, std::size_t groups, double* sum, std::uint64_t* count) {
+    rt_->queue.enqueueNDRangeKernel(kernel, cl::NullRange, cl::NDRange(groups * wg_),
+                                    cl::NDRange(wg_));
+    host_sums_.resize(groups);
+    host_counts_.resize(groups);
+    rt_->queue.enqueueReadBuffer(partial_sums_, CL_FALSE, 0, groups * sizeof(double),
+                                 host_sums_.data());
+    rt_->queue.enqueueReadBuffer(partial_counts_, CL_TRUE, 0, groups * sizeof(cl_uint),
+                                 host_counts_.data());
+    double s = 0;
+    std::uint64_t c = 0;
+    for (std::size_t g = 0; g < groups; ++g) {  // fixed order: deterministic
+      s += host_sums_[g];
+      c += host_counts_[g];
+    }
+    *sum = s;
+    *count = c;
+  }
+
+  int wg_;
+  std::shared_ptr<Runtime> rt_;
+  cl::Kernel pair_kernel_, self_kernel_;
+  std::string device_name_;
+  cl::Buffer points_, covariances_, first_, second_, partial_sums_, partial_counts_;
+  std::size_t points_capacity_ = 0, covariances_capacity_ = 0, first_capacity_ = 0,
+              second_capacity_ = 0, partial_sums_capacity_ = 0, partial_counts_capacity_ = 0;
+  const PairList* uploaded_list_ = nullptr;
+  std::uint64_t uploaded_version_ = 0;
+  std::vector<double> host_sums_;
+  std::vector<cl_uint> host_counts_;
+};
+
+}  // namespace
+
+std::unique_ptr<CostBackend> make_opencl_backend(const OpenClOptions& options) {
+  return std::make_unique<OpenClBackend>(options);
+}
+
+std::vector<OpenClDeviceInfo> list_opencl_devices() {
+  std::vector<OpenClDeviceInfo> out;
+  try {
+    const auto list = platforms();
+    for (std::size_t p = 0; p < list.size(); ++p) {
+      std::vector<cl::Device> devices;
+      try {
+        list[p].getDevices(CL_DEVICE_TYPE_ALL, &devices);
+      } catch (const cl::Error& e) {
+        if (e.err() == CL_DEVICE_NOT_FOUND) continue;
+        throw;
+      }
+      for (std::size_t d = 0; d < devices.size(); ++d) {
+        OpenClDeviceInfo info;
+        info.platform = static_cast<int>(p);
+        info.device = static_cast<int>(d);
+        info.platform_name = list[p].getInfo<CL_PLATFORM_NAME>();
+        info.device_name = devices[d].getInfo<CL_DEVICE_NAME>();
+        const auto type = devices[d].getInfo<CL_DEVICE_TYPE>();
+        info.type = (type & CL_DEVICE_TYPE_GPU)           ? "GPU"
+                    : (type & CL_DEVICE_TYPE_CPU)         ? "CPU"
+                    : (type & CL_DEVICE_TYPE_ACCELERATOR) ? "accelerator"
+                                                          : "other";
+        info.double_precision = has_double(devices[d]);
+        info.compute_units = devices[d].getInfo<CL_DEVICE_MAX_COMPUTE_UNITS>();
+        info.global_memory = devices[d].getInfo<CL_DEVICE_GLOBAL_MEM_SIZE>();
+        out.push_back(info);
+      }
+    }
+  } catch (const cl::Error& e) {
+    fail(e);
+  }
+  return out;
+}
+
+}  // namespace rqecal

@@ -1,0 +1,57 @@
+#pragma once
+// A backend evaluates the Gaussian pair sum of the Renyi quadratic entropy over a world cloud.
+// The plain C++ double-precision backend is the reference; the OpenCL engine must agree with it.
+#include <cstdint>
+#include <memory>
+#include <string>
+
+#include "rqecal/cloud.hpp"
+#include "rqecal/neighbours.hpp"
+
+namespace rqecal {
+
+struct KernelSums {
+  double pair_sum = 0;      // sum over counted pairs i < j of N(x_i - x_j; S_ij)
+  double self_sum = 0;      // sum over points of N(0; S_ii)
+  std::uint64_t pairs = 0;  // candidate pairs with |x_i - x_j| <= radius
+};
+
+class CostBackend {
+ public:
+  virtual ~CostBackend() = default;
+  virtual std::string name() const = 0;
+  virtual std::string device() const = 0;
+  // S_ij = Sigma_i + Sigma_j + 2 sigma^2 I,  N(d; S) = exp(-d^T S^-1 d / 2) / sqrt((2 pi)^3 det S).
+  // Candidates farther apart than `radius` are skipped, so a list built with a skin is exact.
+  virtual KernelSums sum(const WorldCloud& cloud, const PairList& candidates, double radius,
+                         double sigma) = 0;
+};
+
+std::unique_ptr<CostBackend> make_cpu_backend();
+
+struct OpenClOptions {
+  // Device selection: "" takes the first device that supports double precision; otherwise
+  // "P:D" (platform and device indices) or a case-insensitive part of the device name. The
+  // environment variable RQECAL_OPENCL_DEVICE is read when this is empty.
+  std::string device;
+  int work_group_size = 128;
+};
+std::unique_ptr<CostBackend> make_opencl_backend(const OpenClOptions& options = {});
+
+// "cpu" or "opencl".
+std::unique_ptr<CostBackend> make_backend(const std::string& name,
+                                          const OpenClOptions& opencl = {});
+
+struct OpenClDeviceInfo {
+  int platform = 0;
+  int device = 0;
+  std::string platform_name;
+  std::string device_name;
+  std::string type;  // "CPU", "GPU", ...
+  bool double_precision = false;
+  unsigned compute_units = 0;
+  std::uint64_t global_memory = 0;  // bytes
+};
+std::vector<OpenClDeviceInfo> list_opencl_devices();
+
+}  // namespace rqecal

@@ -1,0 +1,63 @@
+#pragma once
+// The calibration search: NLopt's bounded derivative-free local search (BOBYQA) over the free
+// parameters, restarted from its best point until a round no longer improves.
+#include <array>
+#include <functional>
+#include <string>
+
+#include "rqecal/calibration.hpp"
+#include "rqecal/cost.hpp"
+#include "rqecal/geometry.hpp"
+
+namespace rqecal {
+
+struct CalibrationProgress {
+  int evaluation = 0;
+  int round = 0;
+  Calibration current;
+  double cost = 0;
+  double best_cost = 0;
+};
+
+struct CalibrateOptions {
+  Calibration initial;
+  // Which parameters the search moves; by default the six of T_C_L.
+  std::array<bool, kNumParams> free{true, true, true, true, true, true, false, false};
+  // Half-widths of the search box around the initial value.
+  double max_translation = 0.3;          // m
+  double max_rotation = deg2rad(20);     // rad
+  double max_scale_change = 0.3;         // relative
+  double max_time_offset = 0.1;          // s
+  // Initial steps of the search, one per kind of parameter.
+  double step_translation = 0.02;        // m
+  double step_rotation = deg2rad(2);     // rad
+  double step_scale = 0.01;              // relative
+  double step_time_offset = 0.005;       // s
+  double xtol = 1e-3;        // stop when a step moves every parameter less than xtol * its step
+  int max_evaluations = 2000;
+  int restarts = 2;          // further rounds from the best point, with half the step each
+  std::function<void(const CalibrationProgress&)> progress;  // called after every evaluation
+
+  bool IsValid(std::string* why) const;
+};
+
+struct CalibrationReport {
+  Calibration initial;
+  Calibration result;
+  double initial_cost = 0;
+  double final_cost = 0;
+  CostEvaluation final_evaluation;
+  int evaluations = 0;
+  int rounds = 0;
+  double seconds = 0;          // the whole search
+  double seconds_in_cost = 0;  // inside cost evaluations
+  std::string termination;     // NLopt's reason for the last round's end
+  bool converged = false;      // ended on a tolerance rather than a limit or a failure
+
+  std::string BriefReport() const;
+};
+
+// Throws rqecal::Error on invalid options or when NLopt fails.
+CalibrationReport calibrate(CostFunction& cost, const CalibrateOptions& options);
+
+}  // namespace rqecal

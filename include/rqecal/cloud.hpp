@@ -1,0 +1,44 @@
+#pragma once
+// The kinematic chain: lidar points pushed into the world frame, with the egomotion pose
+// covariance propagated to each point.
+//   p_G = s * t_k + R_k * q,  q = R_C_L * p_L + t_C_L
+//   Pose perturbation (dt, dtheta): t = t_k + dt (egomotion units), R = Exp(dtheta) * R_k
+//   J = d p_G / d(dt, dtheta) = [ s * I, -[R_k q]x ],  Sigma = J Q J^T
+#include <array>
+#include <cstdint>
+#include <vector>
+
+#include <Eigen/Core>
+
+#include "rqecal/calibration.hpp"
+#include "rqecal/geometry.hpp"
+#include "rqecal/lidar.hpp"
+#include "rqecal/trajectory.hpp"
+
+namespace rqecal {
+
+// Symmetric 3x3 matrix, upper triangle: xx, xy, xz, yy, yz, zz.
+using SymMat3 = std::array<double, 6>;
+
+struct WorldCloud {
+  std::vector<Eigen::Vector3d> p_G;  // metres
+  std::vector<SymMat3> cov;          // point covariance, m^2
+  std::vector<std::uint32_t> scan;   // index of the point's scan in the LidarLog
+  std::size_t scans_used = 0;
+  std::size_t scans_dropped = 0;  // scans whose stamp + time offset lies outside the poses
+
+  std::size_t size() const { return p_G.size(); }
+};
+
+// Q = diag(pos^2 I, rot^2 I): pos in egomotion units, rot in radians.
+Matrix6d pose_covariance(double sigma_pos, double sigma_rot);
+
+// d p_G / d(dt, dtheta) for a point q = R_C_L p_L + t_C_L seen from pose rotation R_k.
+Eigen::Matrix<double, 3, 6> point_jacobian(const Eigen::Matrix3d& R_k, const Eigen::Vector3d& q,
+                                           double scale);
+
+// Projects every scan whose pose can be interpolated; reuses the buffers of `cloud`.
+void project(const LidarLog& log, const Trajectory& trajectory, const Calibration& calib,
+             const Matrix6d& Q, WorldCloud* cloud);
+
+}  // namespace rqecal

@@ -1,0 +1,77 @@
+#pragma once
+// The calibration cost: the negative Gaussian pair sum of the Renyi quadratic entropy (Lambert et
+// al., MFI 2016) of the world cloud, over pairs i <= j (self terms included) within a radius r.
+//   cost = -sum_{i<=j, |x_i - x_j| <= r} N(x_i - x_j; Sigma_i + Sigma_j + 2 sigma^2 I)
+//   entropy H = -log((2 sum_{i<j} N + sum_i N_ii) / M^2)   [nats], M = number of points
+#include <memory>
+#include <string>
+
+#include "rqecal/backend.hpp"
+#include "rqecal/calibration.hpp"
+#include "rqecal/cloud.hpp"
+#include "rqecal/lidar.hpp"
+#include "rqecal/trajectory.hpp"
+
+namespace rqecal {
+
+struct CostOptions {
+  double sigma = 0.05;           // isotropic kernel standard deviation, m
+  double radius = 0;             // neighbour radius r, m; 0 derives it (below)
+  double radius_stddevs = 3;     // derived r = radius_stddevs * largest pair-kernel std deviation
+  double pose_sigma_pos = 0;     // pose position std deviation, egomotion units
+  double pose_sigma_rot = 0;     // pose rotation std deviation, radians
+  bool IsValid(std::string* why) const;
+};
+
+struct CostEvaluation {
+  std::size_t points = 0;
+  std::uint64_t pairs = 0;  // pairs i < j within r
+  std::size_t scans_used = 0;
+  std::size_t scans_dropped = 0;
+  double sum = 0;      // sum over i <= j, self terms included
+  double cost = 0;     // -sum
+  double entropy = 0;  // nats
+  double radius = 0;   // m
+  double seconds = 0;  // projection + neighbours + pair sum
+};
+
+class CostFunction {
+ public:
+  CostFunction(const LidarLog& log, const Trajectory& trajectory, const CostOptions& options,
+               std::unique_ptr<CostBackend> backend);
+
+  // The derived radius, sqrt(2 sigma^2 + 2 max_i lambda_max(Sigma_i)) * radius_stddevs, taken at
+  // `reference` and then held; an explicit options.radius wins. Called by the first evaluate()
+  // when not called before.
+  double resolve_radius(const Calibration& reference);
+  double radius() const { return radius_; }
+
+  // Candidate pairs are searched within radius + skin and reused while no point has moved more
+  // than skin / 2 since, which keeps the cost exact. 0 searches at every evaluation.
+  void set_skin(double skin) { skin_ = skin; }
+  std::size_t neighbour_searches() const { return neighbour_searches_; }
+
+  CostEvaluation evaluate(const Calibration& calib);
+
+  const CostOptions& options() const { return options_; }
+  CostBackend& backend() { return *backend_; }
+  const WorldCloud& cloud() const { return cloud_; }
+
+ private:
+  bool candidates_valid() const;
+
+  const LidarLog& log_;
+  const Trajectory& trajectory_;
+  CostOptions options_;
+  Matrix6d Q_;
+  std::unique_ptr<CostBackend> backend_;
+  double radius_ = 0;
+  double skin_ = 0;
+  WorldCloud cloud_;
+  PairList candidates_;
+  std::vector<Eigen::Vector3d> candidates_at_;  // where the points were at the last search
+  std::vector<std::uint32_t> candidates_scans_;  // and which scans they came from
+  std::size_t neighbour_searches_ = 0;
+};
+
+}  // namespace rqecal

@@ -1,0 +1,37 @@
+#pragma once
+// Lidar returns in the lidar frame L, kept flat and in acquisition order (order matters for the
+// speed of the neighbour search and of the pair kernel).
+#include <cstddef>
+#include <vector>
+
+#include <Eigen/Core>
+
+namespace rqecal {
+
+// One 2D scan, with the fields of sensor_msgs/LaserScan. Angles in radians, ranges in metres.
+struct LaserScan {
+  double stamp = 0;
+  double angle_min = 0;
+  double angle_increment = 0;
+  double range_min = 0;
+  double range_max = 0;
+  std::vector<double> ranges;
+
+  // A range that is nan, inf, below range_min or above range_max is no return.
+  bool is_return(double range) const;
+};
+
+struct LidarLog {
+  std::vector<double> stamps;             // one per scan, seconds
+  std::vector<std::size_t> scan_begin{0};  // scan k holds points [scan_begin[k], scan_begin[k+1])
+  std::vector<Eigen::Vector3d> points_L;  // metres
+
+  std::size_t num_scans() const { return stamps.size(); }
+  std::size_t num_points() const { return points_L.size(); }
+  // Appends the returns of a 2D scan; beam i at angle_min + i * angle_increment in the x-y plane.
+  void add(const LaserScan& scan);
+  // Appends a scan of points already in the lidar frame (3D lidars, simulators).
+  void add(double stamp, const std::vector<Eigen::Vector3d>& points);
+};
+
+}  // namespace rqecal

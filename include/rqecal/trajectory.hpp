@@ -1,0 +1,34 @@
+#pragma once
+// Egomotion poses T_G_C(k) with timestamps, in egomotion units, and their interpolation.
+#include <vector>
+
+#include <Eigen/Geometry>
+
+namespace rqecal {
+
+struct Pose {
+  double stamp = 0;             // seconds
+  Eigen::Quaterniond q_G_C{1, 0, 0, 0};
+  Eigen::Vector3d t_G_C{0, 0, 0};  // egomotion units
+};
+
+class Trajectory {
+ public:
+  Trajectory() = default;
+  // Poses must have strictly increasing stamps and unit quaternions (checked by the loaders).
+  explicit Trajectory(std::vector<Pose> poses);
+
+  const std::vector<Pose>& poses() const { return poses_; }
+  bool empty() const { return poses_.empty(); }
+  double begin_time() const { return poses_.front().stamp; }
+  double end_time() const { return poses_.back().stamp; }
+
+  // Pose at time t between the two bracketing poses: linear in translation, slerp in rotation.
+  // Returns false when t lies outside [begin_time(), end_time()].
+  bool interpolate(double t, Eigen::Quaterniond* q_G_C, Eigen::Vector3d* t_G_C) const;
+
+ private:
+  std::vector<Pose> poses_;
+};
+
+}  // namespace rqecal

@@ -1,0 +1,86 @@
+// Gaussian pair sum of the Renyi quadratic entropy.
+// The host prepends: REAL (double), WG (work-group size), ITEMS (pairs per work-item).
+// Points: p (3 per point), cov (upper triangle xx xy xz yy yz zz per point).
+// Each work-group writes one partial sum and count; the host adds them in order, so the result is
+// the same bits on every run and for any number of threads.
+
+#pragma OPENCL EXTENSION cl_khr_fp64 : enable
+
+#define TWO_PI_CUBED 248.05021344239853
+
+// N(d; S), S = A + B + s2 I, with the inverse from the adjugate.
+inline REAL gaussian(REAL dx, REAL dy, REAL dz, __global const REAL* A, __global const REAL* B,
+                     REAL s2) {
+  const REAL xx = A[0] + B[0] + s2, xy = A[1] + B[1], xz = A[2] + B[2];
+  const REAL yy = A[3] + B[3] + s2, yz = A[4] + B[4], zz = A[5] + B[5] + s2;
+  const REAL c_xx = yy * zz - yz * yz, c_xy = xz * yz - xy * zz, c_xz = xy * yz - xz * yy;
+  const REAL c_yy = xx * zz - xz * xz, c_yz = xy * xz - xx * yz, c_zz = xx * yy - xy * xy;
+  const REAL det = xx * c_xx + xy * c_xy + xz * c_xz;
+  const REAL quad = dx * (c_xx * dx + c_xy * dy + c_xz * dz) +
+                    dy * (c_xy * dx + c_yy * dy + c_yz * dz) +
+                    dz * (c_xz * dx + c_yz * dy + c_zz * dz);
+  return exp(-0.5 * quad / det) / sqrt(TWO_PI_CUBED * det);
+}
+
+// Fixed-shape tree reduction in local memory: deterministic for a given WG.
+inline void reduce_group(__local REAL* sums, __local uint* counts, REAL sum, uint count,
+                         __global REAL* partial_sums, __global uint* partial_counts) {
+  const uint lid = get_local_id(0);
+  sums[lid] = sum;
+  counts[lid] = count;
+  barrier(CLK_LOCAL_MEM_FENCE);
+  for (uint stride = WG / 2; stride > 0; stride >>= 1) {
+    if (lid < stride) {
+      sums[lid] += sums[lid + stride];
+      counts[lid] += counts[lid + stride];
+    }
+    barrier(CLK_LOCAL_MEM_FENCE);
+  }
+  if (lid == 0) {
+    partial_sums[get_group_id(0)] = sums[0];
+    partial_counts[get_group_id(0)] = counts[0];
+  }
+}
+
+__kernel __attribute__((reqd_work_group_size(WG, 1, 1))) void pair_sum(
+    __global const REAL* p, __global const REAL* cov, __global const uint* first,
+    __global const uint* second, const uint n_pairs, const REAL r2, const REAL s2,
+    __global REAL* partial_sums, __global uint* partial_counts) {
+  __local REAL sums[WG];
+  __local uint counts[WG];
+  const uint base = get_group_id(0) * (WG * ITEMS) + get_local_id(0);
+  REAL sum = 0;
+  uint count = 0;
+  for (uint k = 0; k < ITEMS; ++k) {
+    const uint n = base + k * WG;
+    if (n < n_pairs) {
+      const uint i = first[n], j = second[n];
+      const REAL dx = p[3 * i] - p[3 * j];
+      const REAL dy = p[3 * i + 1] - p[3 * j + 1];
+      const REAL dz = p[3 * i + 2] - p[3 * j + 2];
+      if (dx * dx + dy * dy + dz * dz <= r2) {
+        sum += gaussian(dx, dy, dz, cov + 6 * i, cov + 6 * j, s2);
+        ++count;
+      }
+    }
+  }
+  reduce_group(sums, counts, sum, count, partial_sums, partial_counts);
+}
+
+__kernel __attribute__((reqd_work_group_size(WG, 1, 1))) void self_sum(
+    __global const REAL* cov, const uint n_points, const REAL s2, __global REAL* partial_sums,
+    __global uint* partial_counts) {
+  __local REAL sums[WG];
+  __local uint counts[WG];
+  const uint base = get_group_id(0) * (WG * ITEMS) + get_local_id(0);
+  REAL sum = 0;
+  uint count = 0;
+  for (uint k = 0; k < ITEMS; ++k) {
+    const uint i = base + k * WG;
+    if (i < n_points) {
+      sum += gaussian(0, 0, 0, cov + 6 * i, cov + 6 * i, s2);
+      ++count;
+    }
+  }
+  reduce_group(sums, counts, sum, count, partial_sums, partial_counts);
+}

@@ -1,0 +1,117 @@
+// The rqecal executable: exit codes, messages on stderr, no output file on failure.
+#include <gtest/gtest.h>
+
+#include <sys/wait.h>
+
+#include <array>
+#include <cstdio>
+#include <fstream>
+#include <memory>
+
+namespace {
+
+struct CliRun {
+  int code = -1;
+  std::string output;  // stdout and stderr
+};
+
+CliRun run(const std::string& args) {
+  const std::string command = std::string(RQECAL_CLI) + " " + args + " 2>&1";
+  CliRun r;
+  FILE* pipe = popen(command.c_str(), "r");
+  if (!pipe) return r;
+  std::array<char, 4096> buf;
+  std::size_t n;
+  while ((n = fread(buf.data(), 1, buf.size(), pipe)) > 0) r.output.append(buf.data(), n);
+  const int status = pclose(pipe);
+  r.code = WIFEXITED(status) ? WEXITSTATUS(status) : 128 + WTERMSIG(status);
+  return r;
+}
+
+std::string temp(const std::string& name, const std::string& text) {
+  const std::string path = ::testing::TempDir() + "/rqecal_cli_" + name;
+  std::ofstream(path, std::ios::binary) << text;
+  return path;
+}
+
+bool exists(const std::string& path) { return std::ifstream(path).good(); }
+
+const std::string kPoses = "0 0 0 0 0 0 0 1\n1 1 0 0 0 0 0 1\n2 2 0 0 0 0 0 1\n";
+const std::string kScans = "0.5 -1 0.1 0.1 30 1 1 1 1 1 1 1 1 1 1 1 1 1 1 1 1 1 1 1\n"
+                           "1.5 -1 0.1 0.1 30 1 1 1 1 1 1 1 1 1 1 1 1 1 1 1 1 1 1 1\n";
+
+}  // namespace
+
+TEST(Cli, HelpOnEverySubcommand) {
+  for (const char* sub : {"", "cost", "calibrate", "simulate", "devices"}) {
+    const CliRun r = run(std::string(sub) + " --help");
+    EXPECT_EQ(r.code, 0) << sub;
+    EXPECT_NE(r.output.find("Usage"), std::string::npos) << sub;
+  }
+}
+
+TEST(Cli, CostPrintsJsonWithTheDocumentedFields) {
+  const std::string poses = temp("p.txt", kPoses), scans = temp("s.txt", kScans);
+  const CliRun r = run("cost --poses " + poses + " --scans " + scans +
+                    " --calib 0,0,0,0,0,0,1 --radius 0.3 --backend cpu --json");
+  ASSERT_EQ(r.code, 0) << r.output;
+  for (const char* key : {"\"points\"", "\"pairs\"", "\"sum\"", "\"cost\"", "\"entropy\"",
+                          "\"seconds\"", "\"backend\"", "\"device\""}) {
+    EXPECT_NE(r.output.find(key), std::string::npos) << key;
+  }
+}
+
+TEST(Cli, BadInputFailsWithFileLineAndNoOutput) {
+  const std::string good_poses = temp("gp.txt", kPoses), good_scans = temp("gs.txt", kScans);
+  const std::string out = ::testing::TempDir() + "/rqecal_cli_out.json";
+  std::remove(out.c_str());
+  struct Case {
+    std::string poses, scans, init, expect;
+  };
+  const std::vector<Case> cases = {
+      {"/nonexistent/poses.txt", good_scans, "0,0,0,0,0,0", "cannot open poses"},
+      {temp("e.txt", ""), good_scans, "0,0,0,0,0,0", "empty poses file"},
+      {temp("nn.txt", "0 0 0 0 0 0 0 1\n1 1 0 zz 0 0 0 1\n"), good_scans, "0,0,0,0,0,0",
+       "rqecal_cli_nn.txt:2: field 4 (tz): 'zz' is not a number"},
+      {temp("few.txt", "0 0 0 0\n"), good_scans, "0,0,0,0,0,0", ":1: expected 8 fields"},
+      {temp("inc.txt", "1 0 0 0 0 0 0 1\n0 0 0 0 0 0 0 1\n"), good_scans, "0,0,0,0,0,0",
+       ":2: timestamp"},
+      {temp("q0.txt", "0 0 0 0 0 0 0 0\n"), good_scans, "0,0,0,0,0,0", ":1: zero quaternion"},
+      {temp("qn.txt", "0 0 0 0 0 0 0 3\n"), good_scans, "0,0,0,0,0,0", "far from 1"},
+      {temp("ts.txt", "inf 0 0 0 0 0 0 1\n"), good_scans, "0,0,0,0,0,0", "not finite"},
+      {good_poses, temp("late.txt", "100 -1 0.1 0.1 30 1 1 1\n"), "0,0,0,0,0,0",
+       "no scan lies within the pose time span"},
+      {good_poses, temp("nr.txt", "0.5 -1 0.1 0.1 30 nan inf 0.01\n"), "0,0,0,0,0,0",
+       "no valid range"},
+      {good_poses, temp("bin.txt", std::string("\x7f" "ELF\x02\x01\x01\0\0", 9)), "0,0,0,0,0,0",
+       ":1: binary"},
+      {good_poses, good_scans, "0,0,zero,0,0,0", "--init: z 'zero' is not a finite number"},
+      {good_poses, good_scans, "0,0,0,0,0", "--init: expected 6 or 7"},
+      {good_poses, good_scans, "0,0,0,0,0,0,-1", "scale must be positive"},
+  };
+  for (const Case& c : cases) {
+    const CliRun r = run("calibrate --quiet --backend cpu --poses " + c.poses + " --scans " +
+                      c.scans + " --init " + c.init + " --out " + out);
+    EXPECT_NE(r.code, 0) << r.output;
+    EXPECT_LT(r.code, 128) << "crashed: " << r.output;
+    EXPECT_NE(r.output.find(c.expect), std::string::npos)
+        << "expected '" << c.expect << "' in: " << r.output;
+    EXPECT_FALSE(exists(out)) << c.expect;
+  }
+}
+
+TEST(Cli, UnknownOptionsAndNamesAreRejected) {
+  const std::string poses = temp("p2.txt", kPoses), scans = temp("s2.txt", kScans);
+  const std::string base = "calibrate --quiet --backend cpu --poses " + poses + " --scans " +
+                           scans + " --init 0,0,0,0,0,0 ";
+  CliRun r = run(base + "--estimate speed");
+  EXPECT_NE(r.code, 0);
+  EXPECT_NE(r.output.find("--estimate: unknown parameter 'speed'"), std::string::npos);
+  r = run(base + "--fix x,y,z,roll,pitch,yaw");
+  EXPECT_NE(r.code, 0);
+  EXPECT_NE(r.output.find("no free parameter"), std::string::npos);
+  r = run("cost --poses " + poses + " --scans " + scans + " --calib 0,0,0,0,0,0,1 --backend gpu");
+  EXPECT_NE(r.code, 0);
+  r = run("frobnicate");
+  EXPECT_NE(r.code, 0);
+}

@@ -1,0 +1,250 @@
+// The cost on every backend against a brute-force O(M^2) sum, and the backends against each
+// other. OpenCL runs on PoCL in CI: a missing device is a failure, not a skip.
+#include <gtest/gtest.h>
+
+#include <random>
+
+#include "rqecal/cost.hpp"
+#include "rqecal/error.hpp"
+
+using namespace rqecal;
+
+namespace {
+
+struct Brute {
+  double pair_sum = 0, self_sum = 0;
+  std::uint64_t pairs = 0;
+};
+
+// Every i <= j with the textbook Gaussian: Eigen's inverse and determinant.
+Brute brute_force(const WorldCloud& cloud, double r, double sigma) {
+  auto full = [](const SymMat3& c) {
+    Eigen::Matrix3d S;
+    S << c[0], c[1], c[2], c[1], c[3], c[4], c[2], c[4], c[5];
+    return S;
+  };
+  Brute b;
+  const double two_pi = 2 * kPi;
+  for (std::size_t i = 0; i < cloud.size(); ++i) {
+    for (std::size_t j = i; j < cloud.size(); ++j) {
+      const Eigen::Vector3d d = cloud.p_G[i] - cloud.p_G[j];
+      if (d.norm() > r) continue;
+      const Eigen::Matrix3d S =
+          full(cloud.cov[i]) + full(cloud.cov[j]) + 2 * sigma * sigma * Eigen::Matrix3d::Identity();
+      const double N = std::exp(-0.5 * d.dot(S.inverse() * d)) /
+                       std::sqrt(two_pi * two_pi * two_pi * S.determinant());
+      if (i == j) {
+        b.self_sum += N;
+      } else {
+        b.pair_sum += N;
+        ++b.pairs;
+      }
+    }
+  }
+  return b;
+}
+
+WorldCloud random_cloud(std::size_t n, bool with_covariance, std::uint32_t seed) {
+  std::mt19937 rng(seed);
+  std::uniform_real_distribution<double> u(0, 1);
+  std::normal_distribution<double> g(0, 1);
+  WorldCloud cloud;
+  for (std::size_t i = 0; i < n; ++i) {
+    cloud.p_G.emplace_back(u(rng), u(rng), 0.2 * u(rng));
+    if (with_covariance) {
+      Eigen::Matrix3d A;
+      A << g(rng), g(rng), g(rng), g(rng), g(rng), g(rng), g(rng), g(rng), g(rng);
+      const Eigen::Matrix3d S = 1e-4 * A * A.transpose();  // SPD, up to ~1 cm
+      cloud.cov.push_back({S(0, 0), S(0, 1), S(0, 2), S(1, 1), S(1, 2), S(2, 2)});
+    } else {
+      cloud.cov.push_back({0, 0, 0, 0, 0, 0});
+    }
+    cloud.scan.push_back(static_cast<std::uint32_t>(i / 50));
+  }
+  return cloud;
+}
+
+// A wall and a floor seen by a sensor that moves along x and rolls a little.
+struct Scene {
+  LidarLog log;
+  Trajectory trajectory;
+};
+
+Scene corridor_scene(int scans, int beams) {
+  Scene s;
+  std::vector<Pose> poses;
+  for (int k = 0; k <= 100; ++k) {
+    Pose p;
+    p.stamp = 0.01 * k * scans;
+    p.t_G_C = {0.05 * k, 0.1 * std::sin(0.3 * k), 0.02 * k};
+    p.q_G_C = Eigen::Quaterniond(rotation_from_rpy(0.2 * std::sin(0.1 * k), 0.1, 0.05 * k));
+    poses.push_back(p);
+  }
+  s.trajectory = Trajectory(poses);
+  for (int k = 0; k < scans; ++k) {
+    std::vector<Eigen::Vector3d> pts;
+    for (int b = 0; b < beams; ++b) {
+      const double a = -2 + 4.0 * b / beams;
+      const double r = 1.5 + 0.5 * std::cos(3 * a) + 0.1 * std::sin(17.0 * k + b);
+      pts.emplace_back(r * std::cos(a), r * std::sin(a), 0);
+    }
+    s.log.add(0.01 * k + 0.003, pts);
+  }
+  return s;
+}
+
+class Backends : public ::testing::TestWithParam<std::string> {
+ protected:
+  std::unique_ptr<CostBackend> backend() { return make_backend(GetParam()); }
+};
+
+}  // namespace
+
+TEST_P(Backends, MatchesBruteForceWithoutCovariance) {
+  const WorldCloud cloud = random_cloud(1500, false, 1);
+  PairList pairs;
+  radius_pairs(cloud.p_G, 0.08, &pairs);
+  const KernelSums got = backend()->sum(cloud, pairs, 0.08, 0.02);
+  const Brute want = brute_force(cloud, 0.08, 0.02);
+  EXPECT_EQ(got.pairs, want.pairs);
+  EXPECT_GT(got.pairs, 1000u);
+  EXPECT_NEAR(got.pair_sum, want.pair_sum, 1e-11 * want.pair_sum);
+  EXPECT_NEAR(got.self_sum, want.self_sum, 1e-11 * want.self_sum);
+}
+
+TEST_P(Backends, MatchesBruteForceWithCovariance) {
+  const WorldCloud cloud = random_cloud(1200, true, 2);
+  PairList pairs;
+  radius_pairs(cloud.p_G, 0.1, &pairs);
+  const KernelSums got = backend()->sum(cloud, pairs, 0.1, 0.03);
+  const Brute want = brute_force(cloud, 0.1, 0.03);
+  EXPECT_EQ(got.pairs, want.pairs);
+  EXPECT_NEAR(got.pair_sum, want.pair_sum, 1e-11 * want.pair_sum);
+  EXPECT_NEAR(got.self_sum, want.self_sum, 1e-11 * want.self_sum);
+}
+
+TEST_P(Backends, SinglePointKnownAnswer) {
+  WorldCloud cloud;
+  cloud.p_G = {{1, 2, 3}};
+  cloud.cov = {{0, 0, 0, 0, 0, 0}};
+  const double sigma = 0.05;
+  const KernelSums s = backend()->sum(cloud, PairList{}, 0.15, sigma);
+  // N(0; 2 sigma^2 I) = (2 pi 2 sigma^2)^(-3/2)
+  EXPECT_NEAR(s.self_sum, std::pow(2 * kPi * 2 * sigma * sigma, -1.5), 1e-12);
+  EXPECT_EQ(s.pairs, 0u);
+}
+
+TEST_P(Backends, CandidatesBeyondTheRadiusAreSkipped) {
+  const WorldCloud cloud = random_cloud(800, true, 4);
+  PairList exact, wide;
+  radius_pairs(cloud.p_G, 0.07, &exact);
+  radius_pairs(cloud.p_G, 0.12, &wide);
+  ASSERT_GT(wide.size(), exact.size());
+  const KernelSums a = backend()->sum(cloud, exact, 0.07, 0.03);
+  const KernelSums b = backend()->sum(cloud, wide, 0.07, 0.03);
+  EXPECT_EQ(a.pairs, b.pairs);
+  EXPECT_NEAR(a.pair_sum, b.pair_sum, 1e-13 * a.pair_sum);
+}
+
+TEST_P(Backends, CostFunctionEntropyAndSkinAreExact) {
+  const Scene scene = corridor_scene(40, 200);
+  CostOptions options;
+  options.sigma = 0.05;
+  options.radius = 0.15;
+  options.pose_sigma_pos = 0.01;
+  options.pose_sigma_rot = deg2rad(0.2);
+  CostFunction plain(scene.log, scene.trajectory, options, backend());
+  CostFunction skinned(scene.log, scene.trajectory, options, backend());
+  skinned.set_skin(0.1);
+  Calibration c{0.1, 0.05, -0.1, 0.02, 0.03, -0.1, 1.2, 0.0};
+  for (int step = 0; step < 6; ++step) {
+    c.x += 0.004;
+    c.yaw += 0.001;
+    const CostEvaluation a = plain.evaluate(c);
+    const CostEvaluation b = skinned.evaluate(c);
+    EXPECT_EQ(a.pairs, b.pairs);
+    EXPECT_NEAR(a.cost, b.cost, 1e-12 * std::abs(a.cost));
+    const double m = static_cast<double>(a.points);
+    const Brute want = brute_force(plain.cloud(), 0.15, 0.05);
+    EXPECT_NEAR(a.entropy, -std::log((2 * want.pair_sum + want.self_sum) / (m * m)), 1e-11);
+    EXPECT_NEAR(a.sum, want.pair_sum + want.self_sum, 1e-11 * a.sum);
+  }
+  EXPECT_LT(skinned.neighbour_searches(), plain.neighbour_searches());
+}
+
+TEST_P(Backends, SameBitsOnEveryRun) {
+  const Scene scene = corridor_scene(60, 300);
+  CostOptions options;
+  options.radius = 0.2;
+  const Calibration c{0.1, 0.05, -0.1, 0.02, 0.03, -0.1, 1.0, 0.0};
+  CostFunction first(scene.log, scene.trajectory, options, backend());
+  CostFunction second(scene.log, scene.trajectory, options, backend());
+  const double a = first.evaluate(c).cost, b = first.evaluate(c).cost, d = second.evaluate(c).cost;
+  EXPECT_EQ(a, b);
+  EXPECT_EQ(a, d);
+}
+
+INSTANTIATE_TEST_SUITE_P(AllBackends, Backends, ::testing::Values("cpu", "opencl"),
+                         [](const auto& info) { return info.param; });
+
+TEST(OpenCl, AgreesWithReferenceOnALargerScene) {
+  const Scene scene = corridor_scene(120, 300);
+  CostOptions options;
+  options.radius = 0.15;
+  options.pose_sigma_pos = 0.02;
+  options.pose_sigma_rot = deg2rad(0.5);
+  CostFunction cpu(scene.log, scene.trajectory, options, make_cpu_backend());
+  CostFunction gpu(scene.log, scene.trajectory, options, make_opencl_backend());
+  const Calibration c{0.1, 0.05, -0.1, 0.02, 0.03, -0.1, 1.1, 0.002};
+  const CostEvaluation a = cpu.evaluate(c), b = gpu.evaluate(c);
+  EXPECT_GT(a.pairs, 100000u) << a.pairs << " pairs, " << a.points << " points";
+  EXPECT_EQ(a.pairs, b.pairs);
+  EXPECT_NEAR(a.cost, b.cost, 1e-9 * std::abs(a.cost));
+  EXPECT_NEAR(a.entropy, b.entropy, 1e-9 * std::abs(a.entropy));
+}
+
+TEST(OpenCl, DeviceIsFoundAndKernelsBuild) {
+  const auto devices = list_opencl_devices();
+  ASSERT_FALSE(devices.empty()) << "no OpenCL device: install pocl-opencl-icd";
+  auto backend = make_opencl_backend();  // builds every kernel of rqe_sum.cl
+  EXPECT_FALSE(backend->device().empty());
+  OpenClOptions bad;
+  bad.device = "no-such-device-xyz";
+  EXPECT_THROW(make_opencl_backend(bad), Error);
+  bad.device = "";
+  bad.work_group_size = 100;
+  EXPECT_THROW(make_opencl_backend(bad), Error);
+}
+
+TEST(Radius, DerivedFromTheLargestKernelStdDeviation) {
+  const Scene scene = corridor_scene(10, 50);
+  CostOptions options;
+  options.sigma = 0.04;
+  CostFunction no_cov(scene.log, scene.trajectory, options, make_cpu_backend());
+  EXPECT_NEAR(no_cov.resolve_radius(Calibration{}), 3 * std::sqrt(2 * 0.04 * 0.04), 1e-15);
+  options.pose_sigma_pos = 0.02;
+  options.pose_sigma_rot = 0;
+  CostFunction with_cov(scene.log, scene.trajectory, options, make_cpu_backend());
+  Calibration c;
+  c.scale = 2;  // Sigma = s^2 a^2 I
+  EXPECT_NEAR(with_cov.resolve_radius(c),
+              3 * std::sqrt(2 * 0.04 * 0.04 + 2 * 4 * 0.02 * 0.02), 1e-12);
+  options.radius = 0.3;
+  CostFunction fixed(scene.log, scene.trajectory, options, make_cpu_backend());
+  EXPECT_EQ(fixed.resolve_radius(c), 0.3);
+}
+
+TEST(Cost, NoOverlapIsAnError) {
+  Scene scene = corridor_scene(10, 50);
+  CostOptions options;
+  CostFunction cost(scene.log, scene.trajectory, options, make_cpu_backend());
+  Calibration c;
+  c.time_offset = 1000;
+  try {
+    cost.evaluate(c);
+    FAIL() << "expected an error";
+  } catch (const Error& e) {
+    EXPECT_NE(std::string(e.what()).find("no scan lies within the pose time span"),
+              std::string::npos);
+  }
+}

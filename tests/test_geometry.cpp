@@ -1,0 +1,139 @@
+// Rotations, Euler angles, quaternions and pose interpolation against hand-computed answers.
+#include <gtest/gtest.h>
+
+#include <random>
+
+#include "rqecal/calibration.hpp"
+#include "rqecal/geometry.hpp"
+#include "rqecal/trajectory.hpp"
+
+using namespace rqecal;
+
+namespace {
+
+Eigen::Matrix3d Rx(double a) {
+  Eigen::Matrix3d R;
+  R << 1, 0, 0, 0, std::cos(a), -std::sin(a), 0, std::sin(a), std::cos(a);
+  return R;
+}
+Eigen::Matrix3d Ry(double a) {
+  Eigen::Matrix3d R;
+  R << std::cos(a), 0, std::sin(a), 0, 1, 0, -std::sin(a), 0, std::cos(a);
+  return R;
+}
+Eigen::Matrix3d Rz(double a) {
+  Eigen::Matrix3d R;
+  R << std::cos(a), -std::sin(a), 0, std::sin(a), std::cos(a), 0, 0, 0, 1;
+  return R;
+}
+
+}  // namespace
+
+TEST(Geometry, RpyIsZyxProductOfElementaryRotations) {
+  const double roll = 0.3, pitch = -0.7, yaw = 2.1;
+  EXPECT_TRUE(rotation_from_rpy(roll, pitch, yaw).isApprox(Rz(yaw) * Ry(pitch) * Rx(roll), 1e-14));
+}
+
+TEST(Geometry, YawOfNinetyDegreesTurnsXIntoY) {
+  const Eigen::Vector3d v = rotation_from_rpy(0, 0, deg2rad(90)) * Eigen::Vector3d::UnitX();
+  EXPECT_NEAR(v.x(), 0, 1e-15);
+  EXPECT_NEAR(v.y(), 1, 1e-15);
+  EXPECT_NEAR(v.z(), 0, 1e-15);
+}
+
+TEST(Geometry, RpyRoundTripsOverRandomAngles) {
+  std::mt19937 rng(7);
+  std::uniform_real_distribution<double> angle(-3.1, 3.1), half(-1.5, 1.5);
+  for (int n = 0; n < 1000; ++n) {
+    const Eigen::Vector3d rpy(angle(rng), half(rng), angle(rng));
+    const Eigen::Vector3d back = rpy_from_rotation(rotation_from_rpy(rpy[0], rpy[1], rpy[2]));
+    EXPECT_NEAR((back - rpy).norm(), 0, 1e-12) << rpy.transpose();
+  }
+}
+
+TEST(Geometry, GimbalLockStillGivesTheSameRotation) {
+  const Eigen::Matrix3d R = rotation_from_rpy(0.4, kPi / 2, -0.2);
+  const Eigen::Vector3d rpy = rpy_from_rotation(R);
+  EXPECT_TRUE(rotation_from_rpy(rpy[0], rpy[1], rpy[2]).isApprox(R, 1e-9));
+}
+
+TEST(Geometry, QuaternionOfCalibrationMatchesItsMatrix) {
+  Calibration c;
+  c.roll = deg2rad(10);
+  c.pitch = deg2rad(-20);
+  c.yaw = deg2rad(30);
+  const Eigen::Quaterniond q(c.R_C_L());
+  // Hand product of the elementary quaternions qz * qy * qx.
+  const Eigen::Quaterniond qx(std::cos(c.roll / 2), std::sin(c.roll / 2), 0, 0);
+  const Eigen::Quaterniond qy(std::cos(c.pitch / 2), 0, std::sin(c.pitch / 2), 0);
+  const Eigen::Quaterniond qz(std::cos(c.yaw / 2), 0, 0, std::sin(c.yaw / 2));
+  EXPECT_NEAR(q.angularDistance(qz * qy * qx), 0, 1e-12);
+  EXPECT_TRUE(c.T_C_L().linear().isApprox(c.R_C_L()));
+}
+
+TEST(Geometry, ExpSo3MatchesAngleAxisAndSkewIsCrossProduct) {
+  const Eigen::Vector3d w(0.1, -0.4, 0.25), a(1, 2, 3), b(-0.5, 0.7, 2);
+  EXPECT_TRUE(exp_so3(w).isApprox(Eigen::AngleAxisd(w.norm(), w.normalized()).toRotationMatrix()));
+  EXPECT_TRUE((skew(a) * b).isApprox(a.cross(b)));
+  EXPECT_TRUE(exp_so3(Eigen::Vector3d::Zero()).isIdentity());
+}
+
+TEST(Geometry, ParamNamesRoundTrip) {
+  for (int p = 0; p < kNumParams; ++p) EXPECT_EQ(param_index(param_name(p)), p);
+  EXPECT_EQ(param_index("bogus"), -1);
+  const Calibration c{1, 2, 3, 4, 5, 6, 7, 8};
+  EXPECT_EQ(Calibration::from_array(c.to_array()).to_array(), c.to_array());
+}
+
+TEST(Interpolation, MidpointIsHalfwayInTranslationAndSlerpInRotation) {
+  Pose a, b;
+  a.stamp = 10;
+  b.stamp = 12;
+  a.t_G_C = {0, 0, 0};
+  b.t_G_C = {2, 4, -6};
+  b.q_G_C = Eigen::Quaterniond(Eigen::AngleAxisd(deg2rad(90), Eigen::Vector3d::UnitZ()));
+  const Trajectory trajectory({a, b});
+  Eigen::Quaterniond q;
+  Eigen::Vector3d t;
+  ASSERT_TRUE(trajectory.interpolate(11, &q, &t));
+  EXPECT_TRUE(t.isApprox(Eigen::Vector3d(1, 2, -3)));
+  EXPECT_NEAR(rad2deg(rpy_from_rotation(q.toRotationMatrix())[2]), 45, 1e-12);
+  ASSERT_TRUE(trajectory.interpolate(11.5, &q, &t));
+  EXPECT_NEAR(rad2deg(rpy_from_rotation(q.toRotationMatrix())[2]), 67.5, 1e-12);
+  EXPECT_TRUE(t.isApprox(Eigen::Vector3d(1.5, 3, -4.5)));
+}
+
+TEST(Interpolation, EndpointsIncludedOutsideRejected) {
+  Pose a, b, c;
+  a.stamp = 0;
+  b.stamp = 1;
+  c.stamp = 3;
+  c.t_G_C = {3, 0, 0};
+  b.t_G_C = {1, 0, 0};
+  const Trajectory trajectory({a, b, c});
+  Eigen::Quaterniond q;
+  Eigen::Vector3d t;
+  EXPECT_TRUE(trajectory.interpolate(0, &q, &t));
+  EXPECT_TRUE(t.isZero());
+  EXPECT_TRUE(trajectory.interpolate(3, &q, &t));
+  EXPECT_TRUE(t.isApprox(Eigen::Vector3d(3, 0, 0)));
+  EXPECT_TRUE(trajectory.interpolate(2, &q, &t));  // second bracket
+  EXPECT_TRUE(t.isApprox(Eigen::Vector3d(2, 0, 0)));
+  EXPECT_FALSE(trajectory.interpolate(-1e-9, &q, &t));
+  EXPECT_FALSE(trajectory.interpolate(3 + 1e-9, &q, &t));
+  EXPECT_FALSE(trajectory.interpolate(std::nan(""), &q, &t));
+}
+
+TEST(Interpolation, SlerpTakesTheShorterArc) {
+  Pose a, b;
+  b.stamp = 1;
+  a.q_G_C = Eigen::Quaterniond(Eigen::AngleAxisd(deg2rad(170), Eigen::Vector3d::UnitZ()));
+  // -q is the same rotation as q; the interpolation must not care about the sign.
+  const Eigen::Quaterniond r(Eigen::AngleAxisd(deg2rad(-170), Eigen::Vector3d::UnitZ()));
+  b.q_G_C = Eigen::Quaterniond(-r.w(), -r.x(), -r.y(), -r.z());
+  const Trajectory trajectory({a, b});
+  Eigen::Quaterniond q;
+  Eigen::Vector3d t;
+  ASSERT_TRUE(trajectory.interpolate(0.5, &q, &t));
+  EXPECT_NEAR(std::abs(rad2deg(rpy_from_rotation(q.toRotationMatrix())[2])), 180, 1e-9);
+}

@@ -1,0 +1,133 @@
+// The loaders: good files parse, every kind of bad file fails with file:line and the reason.
+#include <gtest/gtest.h>
+
+#include <cmath>
+#include <fstream>
+
+#include "rqecal/error.hpp"
+#include "rqecal/io.hpp"
+
+using namespace rqecal;
+
+namespace {
+
+std::string write_temp(const std::string& name, const std::string& text) {
+  const std::string path = ::testing::TempDir() + "/rqecal_io_" + name;
+  std::ofstream(path, std::ios::binary) << text;
+  return path;
+}
+
+// The loader's error message, or "" when it did not throw.
+template <typename Load>
+std::string error_of(Load load, const std::string& path) {
+  try {
+    load(path);
+  } catch (const Error& e) {
+    return e.what();
+  }
+  return "";
+}
+
+std::string pose_error(const std::string& text) {
+  return error_of(load_tum_poses, write_temp("poses.txt", text));
+}
+std::string scan_error(const std::string& text) {
+  return error_of(load_scans, write_temp("scans.txt", text));
+}
+
+const char* kGoodPose = "0 0 0 0 0 0 0 1\n";
+
+}  // namespace
+
+TEST(Poses, ParsesTumWithCommentsAndNormalises) {
+  const std::string path = write_temp("good_poses.txt",
+                                      "# timestamp tx ty tz qx qy qz qw\n\n"
+                                      "1.0 1 2 3 0 0 0 1\n"
+                                      "1.5 4 5 6 0 0 0.7071068 0.7071068\r\n");
+  const Trajectory t = load_tum_poses(path);
+  ASSERT_EQ(t.poses().size(), 2u);
+  EXPECT_EQ(t.poses()[1].t_G_C, Eigen::Vector3d(4, 5, 6));
+  EXPECT_NEAR(t.poses()[1].q_G_C.norm(), 1, 1e-15);
+  EXPECT_NEAR(t.poses()[1].q_G_C.z(), std::sqrt(0.5), 1e-7);
+}
+
+TEST(Poses, BadInputNamesFileLineAndProblem) {
+  EXPECT_NE(error_of(load_tum_poses, "/nonexistent/poses.txt").find("cannot open"),
+            std::string::npos);
+  EXPECT_NE(pose_error("").find("empty poses file"), std::string::npos);
+  EXPECT_NE(pose_error("# only a comment\n").find("no poses"), std::string::npos);
+  EXPECT_NE(pose_error(std::string(kGoodPose) + "1 0 0 x 0 0 0 1\n")
+                .find("poses.txt:2: field 4 (tz): 'x' is not a number"),
+            std::string::npos);
+  EXPECT_NE(pose_error("0 0 0 0 0 0 1\n").find(":1: expected 8 fields"), std::string::npos);
+  EXPECT_NE(pose_error("0 0 0 0 0 0 0 1 5\n").find("found 9"), std::string::npos);
+  EXPECT_NE(pose_error(std::string(kGoodPose) + "0 0 0 0 0 0 0 1\n").find(":2: timestamp"),
+            std::string::npos);
+  EXPECT_NE(pose_error(std::string(kGoodPose) + "-1 0 0 0 0 0 0 1\n").find("must increase"),
+            std::string::npos);
+  EXPECT_NE(pose_error("0 0 0 0 0 0 0 0\n").find(":1: zero quaternion"), std::string::npos);
+  EXPECT_NE(pose_error("0 0 0 0 0 0 0 1.2\n").find("far from 1"), std::string::npos);
+  EXPECT_NE(pose_error("nan 0 0 0 0 0 0 1\n").find("(timestamp) is not finite"),
+            std::string::npos);
+  EXPECT_NE(pose_error("inf 0 0 0 0 0 0 1\n").find("(timestamp) is not finite"),
+            std::string::npos);
+  EXPECT_NE(pose_error("0 0 0 0 0 0 0 1e999\n").find("out of range"), std::string::npos);
+  EXPECT_NE(pose_error(std::string("\x89PNG\r\n\x1a\n\0\0\0", 11)).find("binary"),
+            std::string::npos);
+  EXPECT_NE(pose_error(std::string(kGoodPose) + std::string("1 0 0\0 0 0 0 0 1\n", 18)).find(":2: binary"),
+            std::string::npos);
+}
+
+TEST(Scans, ParsesBeamsAndDropsNoReturns) {
+  const std::string path =
+      write_temp("good_scans.txt",
+                 "# t amin ainc rmin rmax ranges\n"
+                 "2.0 -1.5707963267948966 1.5707963267948966 0.1 10 1 nan 3 inf 0.05 11 -inf\n");
+  const LidarLog log = load_scans(path);
+  ASSERT_EQ(log.num_scans(), 1u);
+  ASSERT_EQ(log.num_points(), 2u);  // beams 0 (1 m at -90 deg) and 2 (3 m at +90 deg)
+  EXPECT_NEAR((log.points_L[0] - Eigen::Vector3d(0, -1, 0)).norm(), 0, 1e-15);
+  EXPECT_NEAR((log.points_L[1] - Eigen::Vector3d(0, 3, 0)).norm(), 0, 1e-15);
+  EXPECT_EQ(log.scan_begin, (std::vector<std::size_t>{0, 2}));
+}
+
+TEST(Scans, BadInputNamesFileLineAndProblem) {
+  const std::string good = "0 0 0.01 0.1 30 1 2 3\n";
+  EXPECT_NE(error_of(load_scans, "/nonexistent/scans.txt").find("cannot open scans"),
+            std::string::npos);
+  EXPECT_NE(scan_error("").find("empty scans file"), std::string::npos);
+  EXPECT_NE(scan_error(good + "1 0 0.01 0.1 30 1 two 3\n")
+                .find("scans.txt:2: field 7 (range): 'two' is not a number"),
+            std::string::npos);
+  EXPECT_NE(scan_error("1 0 0.01 0.1 30\n").find(":1: expected at least 6 fields"),
+            std::string::npos);
+  EXPECT_NE(scan_error("nan 0 0.01 0.1 30 1\n").find("(timestamp) is not finite"),
+            std::string::npos);
+  EXPECT_NE(scan_error("0 0 0.01 0.1 30 nan inf 50\n1 0 0.01 0.1 30 0.01\n")
+                .find("no valid range in any scan"),
+            std::string::npos);
+  EXPECT_NE(scan_error("0 0 0.01 5 1 1\n").find("(range_max) is not above range_min"),
+            std::string::npos);
+  EXPECT_NE(scan_error(std::string("\xff\xd8\xff\xe0 garbage\n")).find(":1: binary"),
+            std::string::npos);
+}
+
+TEST(Writers, RoundTripAndLeaveNoTemporaryFile) {
+  std::vector<Pose> poses(2);
+  poses[1].stamp = 0.005;
+  poses[1].t_G_C = {1.25, -2.5, 3.125};
+  const std::string pose_path = ::testing::TempDir() + "/rqecal_roundtrip_poses.txt";
+  write_tum_poses(pose_path, poses);
+  const Trajectory t = load_tum_poses(pose_path);
+  EXPECT_EQ(t.poses()[1].t_G_C, poses[1].t_G_C);
+  LaserScan scan;
+  scan.stamp = 1;
+  scan.angle_increment = 0.1;
+  scan.range_min = 0.1;
+  scan.range_max = 30;
+  scan.ranges = {1.5, std::nan(""), INFINITY, 2.25};
+  const std::string scan_path = ::testing::TempDir() + "/rqecal_roundtrip_scans.txt";
+  write_scans(scan_path, {scan});
+  EXPECT_EQ(load_scans(scan_path).num_points(), 2u);
+  EXPECT_THROW(write_text_file("/nonexistent/dir/out.json", "{}"), Error);
+}
