@@ -1,5 +1,7 @@
 #include "rqecal/simulate.hpp"
 
+#include <Eigen/Core>
+#include <Eigen/Geometry>
 #include <algorithm>
 #include <array>
 #include <cmath>
@@ -10,9 +12,6 @@
 #include <string>
 #include <utility>
 #include <vector>
-
-#include <Eigen/Core>
-#include <Eigen/Geometry>
 
 #include "rqecal/error.hpp"
 
@@ -25,9 +24,9 @@ using Eigen::Vector3d;
 
 constexpr double kInf = std::numeric_limits<double>::infinity();
 constexpr double kTwoPi = 2 * kPi;
-constexpr double kHitEps = 1e-9;     // a hit must lie this far along the beam, m
-constexpr int kMaxBeams = 100000;    // per scan; guards against a beam_step typed in degrees
-constexpr double kClearance = 1.5;   // m between the platform's reach and the geometry
+constexpr double kHitEps = 1e-9;    // a hit must lie this far along the beam, m
+constexpr int kMaxBeams = 100000;   // per scan; guards against a beam_step typed in degrees
+constexpr double kClearance = 1.5;  // m between the platform's reach and the geometry
 
 // ---- Random numbers ----
 
@@ -128,9 +127,7 @@ struct World {
   std::vector<Sphere> spheres;
   std::vector<Shape> shapes;
 
-  void add_plane(const Vector3d& n, double d) {
-    planes.push_back({n.normalized(), d / n.norm()});
-  }
+  void add_plane(const Vector3d& n, double d) { planes.push_back({n.normalized(), d / n.norm()}); }
 
   // Vertical prism over a convex polygon given in either winding.
   void add_prism(std::vector<Vector2d> polygon, double z_min, double z_max) {
@@ -176,7 +173,8 @@ struct World {
 
   void add_cylinder(const Vector2d& axis, double radius, double z_min, double z_max) {
     const Vector3d r(radius, radius, 0);
-    const Aabb box{Vector3d(axis.x(), axis.y(), z_min) - r, Vector3d(axis.x(), axis.y(), z_max) + r};
+    const Aabb box{Vector3d(axis.x(), axis.y(), z_min) - r,
+                   Vector3d(axis.x(), axis.y(), z_max) + r};
     shapes.push_back({Kind::kCylinder, static_cast<int>(cylinders.size()), box});
     cylinders.push_back({axis, radius, z_min, z_max});
   }
@@ -336,7 +334,8 @@ class ScanCaster {
     const Vector3d u = cos_[i] * x_ + sin_[i] * y_;
     double best = kInf;
     for (const Plane& p : world_.planes) best = std::min(best, hit(p, o_, u));
-    for (int s : bins_[i / kBeamsPerBin]) best = std::min(best, hit(world_, world_.shapes[s], o_, u));
+    for (int s : bins_[i / kBeamsPerBin])
+      best = std::min(best, hit(world_, world_.shapes[s], o_, u));
     return best;
   }
 
@@ -348,7 +347,7 @@ class ScanCaster {
   Sector sector(const Aabb& box, const Matrix3d& R_G_L, double* lo, double* hi) const {
     const Vector3d gap = (box.lo - o_).cwiseMax(o_ - box.hi).cwiseMax(0.0);
     if (gap.norm() > range_max_) return Sector::kNone;  // any hit would be no return
-    std::array<Vector3d, 8> c;  // corners in L
+    std::array<Vector3d, 8> c;                          // corners in L
     for (int i = 0; i < 8; ++i) {
       const Vector3d corner((i & 1) ? box.hi.x() : box.lo.x(), (i & 2) ? box.hi.y() : box.lo.y(),
                             (i & 4) ? box.hi.z() : box.lo.z());
@@ -420,12 +419,12 @@ class ScanCaster {
 World make_room() {
   World w;
   w.centre = {0, 0, 1.2};
-  w.add_box({-5, -4, 0}, {5, 4, 3});           // walls, floor, ceiling: seen from inside
-  w.add_box({-3, 3.4, 0}, {-1, 4, 2});         // bookshelf
-  w.add_box({1.5, -4, 0}, {3.5, -3.2, 0.8});   // desk
-  w.add_box({4.4, 0.5, 0}, {5, 2, 1.5});       // cabinet
-  w.add_box({-5, 0.5, 0}, {-4.2, 2.5, 0.6});   // sofa
-  w.add_box({-4, -2, 0}, {-3.6, -1.6, 3});     // pillar
+  w.add_box({-5, -4, 0}, {5, 4, 3});          // walls, floor, ceiling: seen from inside
+  w.add_box({-3, 3.4, 0}, {-1, 4, 2});        // bookshelf
+  w.add_box({1.5, -4, 0}, {3.5, -3.2, 0.8});  // desk
+  w.add_box({4.4, 0.5, 0}, {5, 2, 1.5});      // cabinet
+  w.add_box({-5, 0.5, 0}, {-4.2, 2.5, 0.6});  // sofa
+  w.add_box({-4, -2, 0}, {-3.6, -1.6, 3});    // pillar
   return w;
 }
 
@@ -436,9 +435,9 @@ World make_parking() {
   for (double x : {-13.0, -8.0, -3.0, 3.0, 8.0, 13.0}) {
     for (double y : {-3.5, 3.5}) w.add_box({x - 0.3, y - 0.3, 0}, {x + 0.3, y + 0.3, 2.6});
   }
-  w.add_box({-15, 5.6, 2.2}, {15, 6.2, 2.6});    // ducts under the ceiling
+  w.add_box({-15, 5.6, 2.2}, {15, 6.2, 2.6});  // ducts under the ceiling
   w.add_box({-15, -6.2, 2.2}, {15, -5.6, 2.6});
-  w.add_box({12, -10, 0}, {15, -7, 2.6});        // stairwell
+  w.add_box({12, -10, 0}, {15, -7, 2.6});  // stairwell
   // Cars in bays along both walls, the aisle between the pillar rows left free.
   Rng rng(kWorldSeed, 2);
   for (double side : {-1.0, 1.0}) {
@@ -449,9 +448,9 @@ World make_parking() {
       const double y = side * (6.9 + rng.uniform(-0.2, 0.2));
       const double body = rng.uniform(0.9, 1.1);
       const double cabin = body + rng.uniform(0.4, 0.55);
-      if (!parked || (side < 0 && x > 11)) continue;  // the stairwell's corner
-      w.add_turned_box({x, y}, 0.9, 2.3, kPi / 2 + yaw, 0, body);
-      w.add_turned_box({x, y}, 0.8, 1.2, kPi / 2 + yaw, body, cabin);
+      if (!parked || (side < 0 && x > 11)) continue;     // the stairwell's corner
+      w.add_turned_box({x, y}, 0.9, 2.3, yaw, 0, body);  // 1.8 m wide along x
+      w.add_turned_box({x, y}, 0.8, 1.2, yaw, body, cabin);
     }
   }
   return w;
@@ -503,9 +502,9 @@ World make_forest() {
   w.centre = {0, 0, 1.2};
   w.add_plane({0, 0, 1}, 0);  // ground
   // Landmarks at fixed places, for the tests' hand-computed ranges.
-  w.add_cylinder({5, 0}, 0.3, 0, 8);       // trunk
-  w.add_sphere({0, -6, 0.6}, 1.0);         // boulder
-  w.add_cylinder({0, 5}, 0.5, 0, 1.0);     // stump
+  w.add_cylinder({5, 0}, 0.3, 0, 8);    // trunk
+  w.add_sphere({0, -6, 0.6}, 1.0);      // boulder
+  w.add_cylinder({0, 5}, 0.5, 0, 1.0);  // stump
   const std::vector<Vector2d> landmarks = {{5, 0}, {0, -6}, {0, 5}};
   // Trunks (with a crown when far enough not to hang over the platform) and bushes, kept out of
   // the clearing and away from the landmarks.
@@ -575,11 +574,11 @@ struct EnvInfo {
 };
 
 const std::array<EnvInfo, 5> kEnvs = {{
-    {"room", make_room, 3.2 - kClearance},          // desk face at y = -3.2
-    {"parking", make_parking, 1.8},                 // pillar corners at (+-2.7, +-3.2)
-    {"plane_city", make_plane_city, 3.0},           // lamp posts at 5.4, blocks at 6
-    {"forest", make_forest, 2.2},                   // trunks beyond 5.1 m, any direction
-    {"triangles", make_triangles, 2.0},             // prisms beyond 4.5 m, any direction
+    {"room", make_room, 3.2 - kClearance},  // desk face at y = -3.2
+    {"parking", make_parking, 1.8},         // pillar corners at (+-2.7, +-3.2)
+    {"plane_city", make_plane_city, 3.0},   // lamp posts at 5.4, blocks at 6
+    {"forest", make_forest, 2.2},           // trunks beyond 5.1 m, any direction
+    {"triangles", make_triangles, 2.0},     // prisms beyond 4.5 m, any direction
 }};
 
 const EnvInfo* find_env(const std::string& name) {
@@ -698,10 +697,10 @@ bool SimOptions::IsValid(std::string* why) const {
   if (!(truth.scale > 0)) return fail("truth.scale must be > 0, got " + num(truth.scale));
   const double reach = motion_translation + truth.t_C_L().norm();
   if (reach > info->max_reach) {
-    return fail("motion_translation: " + num(motion_translation) + " m plus the lidar's lever arm " +
-                num(truth.t_C_L().norm()) + " m leaves env '" + env + "' less than " +
-                num(kClearance) + " m of clearance; at most " + num(info->max_reach) +
-                " m in all");
+    return fail("motion_translation: " + num(motion_translation) +
+                " m plus the lidar's lever arm " + num(truth.t_C_L().norm()) + " m leaves env '" +
+                env + "' less than " + num(kClearance) + " m of clearance; at most " +
+                num(info->max_reach) + " m in all");
   }
   if (!non_negative(init_translation)) {
     return fail("init_translation must be >= 0 m, got " + num(init_translation));
@@ -761,9 +760,8 @@ SimLog simulate(const SimOptions& options) {
     scan.ranges.resize(num_beams);
     for (int i = 0; i < num_beams; ++i) {
       const double range = caster.cast(i);
-      scan.ranges[i] = range > options.range_max
-                           ? kInf
-                           : range + options.range_noise * range_rng.normal();
+      scan.ranges[i] =
+          range > options.range_max ? kInf : range + options.range_noise * range_rng.normal();
     }
     log.scans.push_back(std::move(scan));
   }

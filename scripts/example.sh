@@ -1,0 +1,11 @@
+#!/usr/bin/env bash
+# Sets up a fresh Debian 12 machine, builds rqecal and calibrates the bundled example log.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+./scripts/install-deps.sh
+cmake -S . -B build -DCMAKE_BUILD_TYPE=Release -DRQECAL_BUILD_TESTS=OFF -DRQECAL_BUILD_BENCH=OFF > /dev/null
+cmake --build build -j "$(nproc)" --target rqecal_cli
+ex=examples/room
+build/rqecal calibrate --poses $ex/poses.txt --scans $ex/scans.txt \
+  --init "$(cat $ex/init.txt)" --sigma 0.05 --radius 0.15 --out build/room_calibration.json
+echo "truth: $(cat $ex/truth.txt)"
