@@ -28,12 +28,14 @@ find_package(Threads REQUIRED)
 # Kernels are real .cl files, embedded as strings; rebuilt when one changes.
 file(GLOB RQECAL_KERNELS CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/kernels/*.cl)
 set(RQECAL_EMBEDDED ${CMAKE_CURRENT_BINARY_DIR}/generated/embedded_kernels.cpp)
+string(REPLACE ";" "|" RQECAL_KERNEL_LIST "${RQECAL_KERNELS}")
 add_custom_command(
   OUTPUT ${RQECAL_EMBEDDED}
-  COMMAND ${CMAKE_COMMAND} -DOUTPUT=${RQECAL_EMBEDDED} "-DKERNELS=${RQECAL_KERNELS}"
+  COMMAND ${CMAKE_COMMAND} -DOUTPUT=${RQECAL_EMBEDDED} "-DKERNELS=${RQECAL_KERNEL_LIST}"
           -P ${CMAKE_CURRENT_SOURCE_DIR}/cmake/EmbedKernels.cmake
   DEPENDS ${RQECAL_KERNELS} ${CMAKE_CURRENT_SOURCE_DIR}/cmake/EmbedKernels.cmake
-  COMMENT "Embedding OpenCL kernels")
+  COMMENT "Embedding OpenCL kernels"
+  VERBATIM)
 
 add_library(rqecal
   host/geometry.cpp

@@ -1,5 +1,6 @@
 # Writes a C++ source that holds each OpenCL kernel file as a string.
-# Run as: cmake -DOUTPUT=<file.cpp> -DKERNELS="a.cl;b.cl" -P EmbedKernels.cmake
+# Run as: cmake -DOUTPUT=<file.cpp> -DKERNELS="a.cl|b.cl" -P EmbedKernels.cmake
+string(REPLACE "|" ";" KERNELS "${KERNELS}")
 set(body "// Generated from kernels/*.cl by cmake/EmbedKernels.cmake. Do not edit.\n")
 string(APPEND body "#include \"opencl/embedded_kernels.hpp\"\n\nnamespace rqecal::opencl {\n\n")
 string(APPEND body "const std::map<std::string, std::string>& embedded_kernels() {\n")

@@ -88,11 +88,7 @@ bool CostFunction::candidates_valid() const {
   return true;
 }
 
-CostEvaluation CostFunction::evaluate(const Calibration& calib) {
-  if (radius_ == 0) resolve_radius(calib);
-  const auto start = std::chrono::steady_clock::now();
-  project(log_, trajectory_, calib, Q_, &cloud_);
-  require_overlap(cloud_, log_, trajectory_, calib);
+KernelSums CostFunction::list_sum() {
   if (!candidates_valid()) {
     radius_pairs(cloud_.p_G, radius_ + std::max(skin_, 0.0), &candidates_);
     if (skin_ > 0) {
@@ -101,7 +97,20 @@ CostEvaluation CostFunction::evaluate(const Calibration& calib) {
     }
     ++neighbour_searches_;
   }
-  const KernelSums sums = backend_->sum(cloud_, candidates_, radius_, options_.sigma);
+  return backend_->sum(cloud_, candidates_, radius_, options_.sigma);
+}
+
+CostEvaluation CostFunction::evaluate(const Calibration& calib) {
+  if (radius_ == 0) resolve_radius(calib);
+  const auto start = std::chrono::steady_clock::now();
+  project(log_, trajectory_, calib, Q_, &cloud_);
+  require_overlap(cloud_, log_, trajectory_, calib);
+  KernelSums sums;
+  if (options_.device_grid && backend_->has_device_grid()) {
+    sums = backend_->grid_sum(cloud_, radius_, options_.sigma);
+  } else {
+    sums = list_sum();
+  }
   const auto stop = std::chrono::steady_clock::now();
 
   CostEvaluation e;

@@ -48,6 +48,10 @@ class CpuBackend final : public CostBackend {
 
 }  // namespace
 
+KernelSums CostBackend::grid_sum(const WorldCloud&, double, double) {
+  throw Error("backend '" + name() + "' has no device-side neighbour search");
+}
+
 std::unique_ptr<CostBackend> make_cpu_backend() { return std::make_unique<CpuBackend>(); }
 
 std::unique_ptr<CostBackend> make_backend(const std::string& name, const OpenClOptions& opencl) {

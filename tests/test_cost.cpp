@@ -153,6 +153,7 @@ TEST_P(Backends, CostFunctionEntropyAndSkinAreExact) {
   options.radius = 0.15;
   options.pose_sigma_pos = 0.01;
   options.pose_sigma_rot = deg2rad(0.2);
+  options.device_grid = false;  // the skin belongs to the host's pair list
   CostFunction plain(scene.log, scene.trajectory, options, backend());
   CostFunction skinned(scene.log, scene.trajectory, options, backend());
   skinned.set_skin(0.1);
@@ -201,6 +202,41 @@ TEST(OpenCl, AgreesWithReferenceOnALargerScene) {
   EXPECT_EQ(a.pairs, b.pairs);
   EXPECT_NEAR(a.cost, b.cost, 1e-9 * std::abs(a.cost));
   EXPECT_NEAR(a.entropy, b.entropy, 1e-9 * std::abs(a.entropy));
+}
+
+TEST(OpenCl, DeviceGridMatchesBruteForce) {
+  for (const bool with_covariance : {false, true}) {
+    WorldCloud cloud = random_cloud(2000, with_covariance, 9);
+    for (auto& p : cloud.p_G) p = 3.0 * p - Eigen::Vector3d(1.5, 1.5, 10);  // many cells, < 0
+    cloud.p_G.push_back(cloud.p_G[5]);  // a duplicate point
+    cloud.cov.push_back(cloud.cov[5]);
+    auto backend = make_opencl_backend();
+    ASSERT_TRUE(backend->has_device_grid());
+    const KernelSums got = backend->grid_sum(cloud, 0.2, 0.04);
+    const Brute want = brute_force(cloud, 0.2, 0.04);
+    EXPECT_EQ(got.pairs, want.pairs);
+    EXPECT_GT(got.pairs, 1000u);
+    EXPECT_NEAR(got.pair_sum, want.pair_sum, 1e-11 * want.pair_sum);
+    EXPECT_NEAR(got.self_sum, want.self_sum, 1e-11 * want.self_sum);
+    EXPECT_EQ(backend->grid_sum(cloud, 0.2, 0.04).pair_sum, got.pair_sum);  // same bits
+  }
+  EXPECT_THROW(make_cpu_backend()->grid_sum(WorldCloud{}, 0.1, 0.1), Error);
+}
+
+TEST(OpenCl, DeviceGridAndPairListAgree) {
+  const Scene scene = corridor_scene(80, 300);
+  CostOptions options;
+  options.radius = 0.15;
+  options.pose_sigma_pos = 0.02;
+  CostFunction grid(scene.log, scene.trajectory, options, make_opencl_backend());
+  options.device_grid = false;
+  CostFunction list(scene.log, scene.trajectory, options, make_opencl_backend());
+  const Calibration c{0.1, 0.05, -0.1, 0.02, 0.03, -0.1, 1.1, 0.002};
+  const CostEvaluation a = grid.evaluate(c), b = list.evaluate(c);
+  EXPECT_EQ(a.pairs, b.pairs);
+  EXPECT_NEAR(a.cost, b.cost, 1e-12 * std::abs(a.cost));
+  EXPECT_EQ(grid.neighbour_searches(), 0u);
+  EXPECT_EQ(list.neighbour_searches(), 1u);
 }
 
 TEST(OpenCl, DeviceIsFoundAndKernelsBuild) {

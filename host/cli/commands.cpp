@@ -74,7 +74,7 @@ json calibration_json(const Calibration& c) {
 
 // Flags shared by `cost` and `calibrate`.
 struct CostFlags {
-  std::string poses, scans, backend = "opencl", device;
+  std::string poses, scans, backend = "opencl", device, neighbours = "grid";
   CostOptions options;
   double pose_sigma_rot_deg = 0;
 
@@ -99,6 +99,11 @@ struct CostFlags {
     cmd->add_option("--backend", backend, "Cost backend")
         ->check(CLI::IsMember({"cpu", "opencl"}))
         ->capture_default_str();
+    cmd->add_option("--neighbours", neighbours,
+                    "Neighbour search: grid (on the OpenCL device) or flann (host kd-tree pair "
+                    "list; the cpu backend always uses it)")
+        ->check(CLI::IsMember({"grid", "flann"}))
+        ->capture_default_str();
     cmd->add_option("--device", device,
                     "OpenCL device: P:D indices or part of its name (default: "
                     "$RQECAL_OPENCL_DEVICE, else the first with double precision)");
@@ -107,6 +112,7 @@ struct CostFlags {
   CostOptions cost_options() const {
     CostOptions o = options;
     o.pose_sigma_rot = deg2rad(pose_sigma_rot_deg);
+    o.device_grid = neighbours == "grid";
     std::string why;
     if (!o.IsValid(&why)) throw Error(why);
     return o;

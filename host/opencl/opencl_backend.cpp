@@ -102,7 +102,9 @@ struct Runtime {
 };
 
 std::shared_ptr<Runtime> runtime_for(const cl::Device& device, int work_group_size) {
-  const std::string& source = opencl::embedded_kernels().at("rqe_sum.cl");
+  // rqe_grid.cl uses the helpers of rqe_sum.cl, so one program holds both.
+  const std::string source =
+      opencl::embedded_kernels().at("rqe_sum.cl") + opencl::embedded_kernels().at("rqe_grid.cl");
   const std::string defines = "#define REAL double\n#define WG " + std::to_string(work_group_size) +
                               "\n#define ITEMS " + std::to_string(kItemsPerWorkItem) + "\n";
   const std::string key = std::to_string(reinterpret_cast<std::uintptr_t>(device()) ) + "|" +
@@ -121,12 +123,58 @@ std::shared_ptr<Runtime> runtime_for(const cl::Device& device, int work_group_si
     rt->program.build({device}, "-cl-std=CL1.2");
   } catch (const cl::Error& e) {
     const std::string log = rt->program.getBuildInfo<CL_PROGRAM_BUILD_LOG>(device);
-    throw Error(std::string("OpenCL: building rqe_sum.cl failed (") + cl_error_name(e.err()) +
+    throw Error(std::string("OpenCL: building the kernels failed (") + cl_error_name(e.err()) +
                 "):\n" + log);
   }
   cache[key] = rt;
   return rt;
 }
+
+// Points sorted by the cell of a uniform grid with cell edge = radius, as rqe_grid.cl reads them.
+struct CellGrid {
+  static constexpr int kKeyBits = 21;  // per axis, as KEY_BITS in rqe_grid.cl
+  std::vector<std::pair<std::uint64_t, std::uint32_t>> order;  // (cell key, point)
+  std::vector<double> p, cov;                                 // in cell order
+  std::vector<cl_ulong> cell_keys;                            // sorted, unique
+  std::vector<cl_uint> cell_start;                            // cell c: [start[c], start[c+1])
+  std::vector<cl_uint> point_cell;
+
+  void build(const WorldCloud& cloud, double radius) {
+    Eigen::Vector3d lo = cloud.p_G.front();
+    for (const auto& x : cloud.p_G) lo = lo.cwiseMin(x);
+    const double limit = static_cast<double>((1ULL << kKeyBits) - 2);
+    order.resize(cloud.size());
+    for (std::size_t i = 0; i < cloud.size(); ++i) {
+      // +1 keeps the stencil's -1 neighbours non-negative.
+      const Eigen::Vector3d c = ((cloud.p_G[i] - lo) / radius).array().floor() + 1.0;
+      if (!(c.maxCoeff() < limit)) {
+        throw Error("OpenCL grid: the cloud spans more than 2^21 cells of the radius per axis; "
+                    "use a larger radius or the FLANN pair list (--neighbours flann)");
+      }
+      const auto key = (static_cast<std::uint64_t>(c.z()) << (2 * kKeyBits)) |
+                       (static_cast<std::uint64_t>(c.y()) << kKeyBits) |
+                       static_cast<std::uint64_t>(c.x());
+      order[i] = {key, static_cast<std::uint32_t>(i)};
+    }
+    std::sort(order.begin(), order.end());  // ties by point index: deterministic
+    p.resize(3 * cloud.size());
+    cov.resize(6 * cloud.size());
+    cell_keys.clear();
+    cell_start.clear();
+    point_cell.resize(cloud.size());
+    for (std::size_t n = 0; n < order.size(); ++n) {
+      const std::uint32_t i = order[n].second;
+      std::copy_n(cloud.p_G[i].data(), 3, &p[3 * n]);
+      std::copy_n(cloud.cov[i].data(), 6, &cov[6 * n]);
+      if (cell_keys.empty() || cell_keys.back() != order[n].first) {
+        cell_keys.push_back(order[n].first);
+        cell_start.push_back(static_cast<cl_uint>(n));
+      }
+      point_cell[n] = static_cast<cl_uint>(cell_keys.size() - 1);
+    }
+    cell_start.push_back(static_cast<cl_uint>(order.size()));
+  }
+};
 
 class OpenClBackend final : public CostBackend {
  public:
@@ -138,6 +186,7 @@ class OpenClBackend final : public CostBackend {
       rt_ = runtime_for(choose_device(options.device), wg_);
       pair_kernel_ = cl::Kernel(rt_->program, "pair_sum");
       self_kernel_ = cl::Kernel(rt_->program, "self_sum");
+      grid_kernel_ = cl::Kernel(rt_->program, "grid_sum");
       device_name_ = rt_->device.getInfo<CL_DEVICE_NAME>();
     } catch (const cl::Error& e) {
       fail(e);
@@ -145,6 +194,74 @@ class OpenClBackend final : public CostBackend {
   }
 
   std::string name() const override { return "opencl"; }
+  bool has_device_grid() const override { return true; }
+
+  KernelSums grid_sum(const WorldCloud& cloud, double radius, double sigma) override {
+    if (cloud.size() >= std::numeric_limits<cl_int>::max()) {
+      throw Error("OpenCL: too many points for one evaluation");
+    }
+    KernelSums sums;
+    if (cloud.size() == 0) return sums;
+    try {
+      grid_.build(cloud, radius);
+      const auto n_points = static_cast<cl_uint>(cloud.size());
+      const auto n_cells = static_cast<cl_int>(grid_.cell_keys.size());
+      const std::size_t point_bytes = cloud.size() * 3 * sizeof(double);
+      const std::size_t cov_bytes = cloud.size() * 6 * sizeof(double);
+      auto& q = rt_->queue;
+      reserve(&points_, &points_capacity_, point_bytes, CL_MEM_READ_ONLY);
+      reserve(&covariances_, &covariances_capacity_, cov_bytes, CL_MEM_READ_ONLY);
+      reserve(&cell_keys_, &cell_keys_capacity_, grid_.cell_keys.size() * sizeof(cl_ulong),
+              CL_MEM_READ_ONLY);
+      reserve(&cell_start_, &cell_start_capacity_, grid_.cell_start.size() * sizeof(cl_uint),
+              CL_MEM_READ_ONLY);
+      reserve(&point_cell_, &point_cell_capacity_, grid_.point_cell.size() * sizeof(cl_uint),
+              CL_MEM_READ_ONLY);
+      q.enqueueWriteBuffer(points_, CL_FALSE, 0, point_bytes, grid_.p.data());
+      q.enqueueWriteBuffer(covariances_, CL_FALSE, 0, cov_bytes, grid_.cov.data());
+      q.enqueueWriteBuffer(cell_keys_, CL_FALSE, 0, grid_.cell_keys.size() * sizeof(cl_ulong),
+                           grid_.cell_keys.data());
+      q.enqueueWriteBuffer(cell_start_, CL_FALSE, 0, grid_.cell_start.size() * sizeof(cl_uint),
+                           grid_.cell_start.data());
+      q.enqueueWriteBuffer(point_cell_, CL_FALSE, 0, grid_.point_cell.size() * sizeof(cl_uint),
+                           grid_.point_cell.data());
+      uploaded_list_ = nullptr;  // the point buffers now hold cell order
+      const std::size_t groups = (cloud.size() + wg_ - 1) / wg_;
+      reserve(&partial_sums_, &partial_sums_capacity_, groups * sizeof(double), CL_MEM_WRITE_ONLY);
+      reserve(&partial_self_, &partial_self_capacity_, groups * sizeof(double), CL_MEM_WRITE_ONLY);
+      reserve(&partial_counts_, &partial_counts_capacity_, 2 * groups * sizeof(cl_uint),
+              CL_MEM_WRITE_ONLY);
+      cl::Kernel& k = grid_kernel_;
+      k.setArg(0, points_);
+      k.setArg(1, covariances_);
+      k.setArg(2, cell_keys_);
+      k.setArg(3, cell_start_);
+      k.setArg(4, point_cell_);
+      k.setArg(5, n_points);
+      k.setArg(6, n_cells);
+      k.setArg(7, radius * radius);
+      k.setArg(8, 2 * sigma * sigma);
+      k.setArg(9, partial_sums_);
+      k.setArg(10, partial_counts_);
+      k.setArg(11, partial_self_);
+      q.enqueueNDRangeKernel(k, cl::NullRange, cl::NDRange(groups * wg_), cl::NDRange(wg_));
+      host_sums_.resize(2 * groups);
+      host_counts_.resize(2 * groups);
+      q.enqueueReadBuffer(partial_sums_, CL_FALSE, 0, groups * sizeof(double), host_sums_.data());
+      q.enqueueReadBuffer(partial_self_, CL_FALSE, 0, groups * sizeof(double),
+                          host_sums_.data() + groups);
+      q.enqueueReadBuffer(partial_counts_, CL_TRUE, 0, groups * sizeof(cl_uint),
+                          host_counts_.data());
+      for (std::size_t g = 0; g < groups; ++g) {  // fixed order: deterministic
+        sums.pair_sum += host_sums_[g];
+        sums.self_sum += host_sums_[groups + g];
+        sums.pairs += host_counts_[g];
+      }
+    } catch (const cl::Error& e) {
+      fail(e);
+    }
+    return sums;
+  }
   std::string device() const override { return device_name_; }
 
   KernelSums sum(const WorldCloud& cloud, const PairList& candidates, double radius,
@@ -250,9 +367,13 @@ class OpenClBackend final : public CostBackend {
 
   int wg_;
   std::shared_ptr<Runtime> rt_;
-  cl::Kernel pair_kernel_, self_kernel_;
+  cl::Kernel pair_kernel_, self_kernel_, grid_kernel_;
   std::string device_name_;
   cl::Buffer points_, covariances_, first_, second_, partial_sums_, partial_counts_;
+  cl::Buffer cell_keys_, cell_start_, point_cell_, partial_self_;
+  std::size_t cell_keys_capacity_ = 0, cell_start_capacity_ = 0, point_cell_capacity_ = 0,
+              partial_self_capacity_ = 0;
+  CellGrid grid_;
   std::size_t points_capacity_ = 0, covariances_capacity_ = 0, first_capacity_ = 0,
               second_capacity_ = 0, partial_sums_capacity_ = 0, partial_counts_capacity_ = 0;
   const PairList* uploaded_list_ = nullptr;

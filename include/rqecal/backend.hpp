@@ -25,6 +25,11 @@ class CostBackend {
   // Candidates farther apart than `radius` are skipped, so a list built with a skin is exact.
   virtual KernelSums sum(const WorldCloud& cloud, const PairList& candidates, double radius,
                          double sigma) = 0;
+
+  // Backends that find the pairs themselves (the OpenCL engine, with a grid on the device) say so
+  // and sum over every pair within `radius` with no pair list from the host.
+  virtual bool has_device_grid() const { return false; }
+  virtual KernelSums grid_sum(const WorldCloud& cloud, double radius, double sigma);
 };
 
 std::unique_ptr<CostBackend> make_cpu_backend();

@@ -20,6 +20,9 @@ struct CostOptions {
   double radius_stddevs = 3;     // derived r = radius_stddevs * largest pair-kernel std deviation
   double pose_sigma_pos = 0;     // pose position std deviation, egomotion units
   double pose_sigma_rot = 0;     // pose rotation std deviation, radians
+  // Where the neighbour pairs come from: true lets a backend that can (OpenCL) search them on the
+  // device with a uniform grid; false, or a backend that cannot, uses the host's FLANN pair list.
+  bool device_grid = true;
   bool IsValid(std::string* why) const;
 };
 
@@ -59,6 +62,7 @@ class CostFunction {
 
  private:
   bool candidates_valid() const;
+  KernelSums list_sum();  // over the FLANN pair list, with the skin
 
   const LidarLog& log_;
   const Trajectory& trajectory_;

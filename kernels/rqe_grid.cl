@@ -1,0 +1,71 @@
+// Gaussian pair sum with the neighbour search on the device: points sorted by cell of a uniform
+// grid (cell edge = radius), one work-item per point, visiting its own cell (partners after it)
+// and the 13 cells of the half stencil, so that every pair within the radius is met once.
+// The host prepends: REAL (double), WG (work-group size). Shares gaussian() and reduce_group()
+// with rqe_sum.cl, which the host compiles in front of this file.
+
+#define KEY_BITS 21
+#define KEY_MASK ((1UL << KEY_BITS) - 1UL)
+
+inline ulong cell_key(long cx, long cy, long cz) {
+  return ((ulong)cz << (2 * KEY_BITS)) | ((ulong)cy << KEY_BITS) | (ulong)cx;
+}
+
+// Index of `key` among the sorted cell keys, or -1.
+inline int find_cell(__global const ulong* keys, const int n_cells, const ulong key) {
+  int lo = 0, hi = n_cells - 1;
+  while (lo <= hi) {
+    const int mid = (lo + hi) >> 1;
+    const ulong k = keys[mid];
+    if (k == key) return mid;
+    if (k < key) lo = mid + 1;
+    else hi = mid - 1;
+  }
+  return -1;
+}
+
+__constant int kStencil[13][3] = {{1, 0, 0},  {-1, 1, 0}, {0, 1, 0},  {1, 1, 0},  {-1, -1, 1},
+                                  {0, -1, 1}, {1, -1, 1}, {-1, 0, 1}, {0, 0, 1},  {1, 0, 1},
+                                  {-1, 1, 1}, {0, 1, 1},  {1, 1, 1}};
+
+inline void accumulate(__global const REAL* p, __global const REAL* cov, const uint i,
+                       const uint begin, const uint end, const REAL r2, const REAL s2, REAL* sum,
+                       uint* count) {
+  const REAL px = p[3 * i], py = p[3 * i + 1], pz = p[3 * i + 2];
+  for (uint j = begin; j < end; ++j) {
+    const REAL dx = px - p[3 * j], dy = py - p[3 * j + 1], dz = pz - p[3 * j + 2];
+    if (dx * dx + dy * dy + dz * dz <= r2) {
+      *sum += gaussian(dx, dy, dz, cov + 6 * i, cov + 6 * j, s2);
+      ++*count;
+    }
+  }
+}
+
+__kernel __attribute__((reqd_work_group_size(WG, 1, 1))) void grid_sum(
+    __global const REAL* p, __global const REAL* cov, __global const ulong* cell_keys,
+    __global const uint* cell_start, __global const uint* point_cell, const uint n_points,
+    const int n_cells, const REAL r2, const REAL s2, __global REAL* partial_sums,
+    __global uint* partial_counts, __global REAL* partial_self) {
+  __local REAL sums[WG];
+  __local uint counts[WG];
+  const uint i = get_global_id(0);
+  REAL sum = 0, self = 0;
+  uint count = 0;
+  if (i < n_points) {
+    const uint c = point_cell[i];
+    accumulate(p, cov, i, i + 1, cell_start[c + 1], r2, s2, &sum, &count);
+    const ulong key = cell_keys[c];
+    const long cx = (long)(key & KEY_MASK), cy = (long)((key >> KEY_BITS) & KEY_MASK),
+               cz = (long)(key >> (2 * KEY_BITS));
+    for (int s = 0; s < 13; ++s) {
+      const int n = find_cell(cell_keys, n_cells,
+                              cell_key(cx + kStencil[s][0], cy + kStencil[s][1],
+                                       cz + kStencil[s][2]));
+      if (n >= 0) accumulate(p, cov, i, cell_start[n], cell_start[n + 1], r2, s2, &sum, &count);
+    }
+    self = gaussian(0, 0, 0, cov + 6 * i, cov + 6 * i, s2);
+  }
+  reduce_group(sums, counts, sum, count, partial_sums, partial_counts);
+  // The self terms reuse the local buffers after the first reduction.
+  reduce_group(sums, counts, self, 0, partial_self, partial_counts + get_num_groups(0));
+}
