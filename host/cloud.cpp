@@ -1,6 +1,16 @@
 #include "rqecal/cloud.hpp"
 
+#include "rqecal/error.hpp"
+
 namespace rqecal {
+
+void WorldCloud::check_consistent() const {
+  if (cov.size() != p_G.size() || scan.size() != p_G.size()) {
+    throw Error("world cloud: " + std::to_string(p_G.size()) + " points but " +
+                std::to_string(cov.size()) + " covariances and " + std::to_string(scan.size()) +
+                " scan indices");
+  }
+}
 
 Matrix6d pose_covariance(double sigma_pos, double sigma_rot) {
   Matrix6d Q = Matrix6d::Zero();

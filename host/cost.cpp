@@ -9,6 +9,14 @@
 
 namespace rqecal {
 
+CostKind cost_kind_from_name(const std::string& name) {
+  if (name == "paper") return CostKind::kPaper;
+  if (name == "mean") return CostKind::kMean;
+  throw Error("unknown cost '" + name + "' (expected paper or mean)");
+}
+
+const char* cost_kind_name(CostKind kind) { return kind == CostKind::kPaper ? "paper" : "mean"; }
+
 bool CostOptions::IsValid(std::string* why) const {
   auto bad = [why](const std::string& what) {
     if (why) *why = what;
@@ -97,7 +105,12 @@ KernelSums CostFunction::list_sum() {
     }
     ++neighbour_searches_;
   }
-  return backend_->sum(cloud_, candidates_, radius_, options_.sigma);
+  return backend_->sum(cloud_, candidates_, kernel_params());
+}
+
+KernelParams CostFunction::kernel_params() const {
+  const std::uint32_t gap = options_.kind == CostKind::kMean ? options_.min_scan_gap : 0;
+  return {radius_, options_.sigma, gap};
 }
 
 CostEvaluation CostFunction::evaluate(const Calibration& calib) {
@@ -107,7 +120,7 @@ CostEvaluation CostFunction::evaluate(const Calibration& calib) {
   require_overlap(cloud_, log_, trajectory_, calib);
   KernelSums sums;
   if (options_.device_grid && backend_->has_device_grid()) {
-    sums = backend_->grid_sum(cloud_, radius_, options_.sigma);
+    sums = backend_->grid_sum(cloud_, kernel_params());
   } else {
     sums = list_sum();
   }
@@ -119,9 +132,19 @@ CostEvaluation CostFunction::evaluate(const Calibration& calib) {
   e.scans_used = cloud_.scans_used;
   e.scans_dropped = cloud_.scans_dropped;
   e.sum = sums.pair_sum + sums.self_sum;
-  e.cost = -e.sum;
-  const double m = static_cast<double>(e.points);
-  e.entropy = -std::log((2 * sums.pair_sum + sums.self_sum) / (m * m));
+  if (options_.kind == CostKind::kPaper) {
+    e.cost = -e.sum;
+    const double m = static_cast<double>(e.points);
+    e.entropy = -std::log((2 * sums.pair_sum + sums.self_sum) / (m * m));
+  } else {
+    if (sums.pairs == 0) {
+      throw Error("no point pairs within the radius from scans " +
+                  std::to_string(options_.min_scan_gap) +
+                  " or more apart: the mean cost is undefined (larger radius or smaller gap?)");
+    }
+    e.cost = -sums.pair_sum / static_cast<double>(sums.pairs);
+    e.entropy = -std::log(-e.cost);
+  }
   e.radius = radius_;
   e.seconds = std::chrono::duration<double>(stop - start).count();
   return e;

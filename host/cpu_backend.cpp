@@ -22,24 +22,29 @@ double gaussian(const Eigen::Vector3d& d, const SymMat3& A, const SymMat3& B, do
   return std::exp(-0.5 * quad / det) / std::sqrt(kTwoPiCubed * det);
 }
 
+std::uint32_t scan_gap(const WorldCloud& cloud, std::uint32_t i, std::uint32_t j) {
+  return cloud.scan[i] > cloud.scan[j] ? cloud.scan[i] - cloud.scan[j] : cloud.scan[j] - cloud.scan[i];
+}
+
 class CpuBackend final : public CostBackend {
  public:
   std::string name() const override { return "cpu"; }
   std::string device() const override { return "host (reference, double, 1 thread)"; }
 
-  KernelSums sum(const WorldCloud& cloud, const PairList& candidates, double radius,
-                 double sigma) override {
-    const double s2 = 2 * sigma * sigma;
-    const double r2 = radius * radius;
+  KernelSums sum(const WorldCloud& cloud, const PairList& candidates,
+                 const KernelParams& params) override {
+    cloud.check_consistent();
+    const double s2 = 2 * params.sigma * params.sigma;
+    const double r2 = params.radius * params.radius;
     KernelSums sums;
     for (std::size_t n = 0; n < candidates.size(); ++n) {
       const std::uint32_t i = candidates.first[n], j = candidates.second[n];
       const Eigen::Vector3d d = cloud.p_G[i] - cloud.p_G[j];
-      if (d.squaredNorm() > r2) continue;
+      if (d.squaredNorm() > r2 || scan_gap(cloud, i, j) < params.min_scan_gap) continue;
       sums.pair_sum += gaussian(d, cloud.cov[i], cloud.cov[j], s2);
       ++sums.pairs;
     }
-    for (std::size_t i = 0; i < cloud.size(); ++i) {
+    for (std::size_t i = 0; params.min_scan_gap == 0 && i < cloud.size(); ++i) {
       sums.self_sum += gaussian(Eigen::Vector3d::Zero(), cloud.cov[i], cloud.cov[i], s2);
     }
     return sums;
@@ -48,7 +53,7 @@ class CpuBackend final : public CostBackend {
 
 }  // namespace
 
-KernelSums CostBackend::grid_sum(const WorldCloud&, double, double) {
+KernelSums CostBackend::grid_sum(const WorldCloud&, const KernelParams&) {
   throw Error("backend '" + name() + "' has no device-side neighbour search");
 }
 

@@ -1,6 +1,7 @@
 // Gaussian pair sum of the Renyi quadratic entropy.
 // The host prepends: REAL (double), WG (work-group size), ITEMS (pairs per work-item).
-// Points: p (3 per point), cov (upper triangle xx xy xz yy yz zz per point).
+// Points: p (3 per point), cov (upper triangle xx xy xz yy yz zz per point), scan (index of the
+// point's scan). Pairs whose scans are fewer than min_gap apart are skipped.
 // Each work-group writes one partial sum and count; the host adds them in order, so the result is
 // the same bits on every run and for any number of threads.
 
@@ -21,6 +22,8 @@ inline REAL gaussian(REAL dx, REAL dy, REAL dz, __global const REAL* A, __global
                     dz * (c_xz * dx + c_yz * dy + c_zz * dz);
   return exp(-0.5 * quad / det) / sqrt(TWO_PI_CUBED * det);
 }
+
+inline uint scan_gap(const uint a, const uint b) { return a > b ? a - b : b - a; }
 
 // Fixed-shape tree reduction in local memory: deterministic for a given WG.
 inline void reduce_group(__local REAL* sums, __local uint* counts, REAL sum, uint count,
@@ -43,8 +46,9 @@ inline void reduce_group(__local REAL* sums, __local uint* counts, REAL sum, uin
 }
 
 __kernel __attribute__((reqd_work_group_size(WG, 1, 1))) void pair_sum(
-    __global const REAL* p, __global const REAL* cov, __global const uint* first,
-    __global const uint* second, const uint n_pairs, const REAL r2, const REAL s2,
+    __global const REAL* p, __global const REAL* cov, __global const uint* scan,
+    __global const uint* first, __global const uint* second, const uint n_pairs, const REAL r2,
+    const REAL s2, const uint min_gap,
     __global REAL* partial_sums, __global uint* partial_counts) {
   __local REAL sums[WG];
   __local uint counts[WG];
@@ -58,7 +62,7 @@ __kernel __attribute__((reqd_work_group_size(WG, 1, 1))) void pair_sum(
       const REAL dx = p[3 * i] - p[3 * j];
       const REAL dy = p[3 * i + 1] - p[3 * j + 1];
       const REAL dz = p[3 * i + 2] - p[3 * j + 2];
-      if (dx * dx + dy * dy + dz * dz <= r2) {
+      if (dx * dx + dy * dy + dz * dz <= r2 && scan_gap(scan[i], scan[j]) >= min_gap) {
         sum += gaussian(dx, dy, dz, cov + 6 * i, cov + 6 * j, s2);
         ++count;
       }

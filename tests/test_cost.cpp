@@ -17,7 +17,7 @@ struct Brute {
 };
 
 // Every i <= j with the textbook Gaussian: Eigen's inverse and determinant.
-Brute brute_force(const WorldCloud& cloud, double r, double sigma) {
+Brute brute_force(const WorldCloud& cloud, double r, double sigma, std::uint32_t min_gap = 0) {
   auto full = [](const SymMat3& c) {
     Eigen::Matrix3d S;
     S << c[0], c[1], c[2], c[1], c[3], c[4], c[2], c[4], c[5];
@@ -29,6 +29,8 @@ Brute brute_force(const WorldCloud& cloud, double r, double sigma) {
     for (std::size_t j = i; j < cloud.size(); ++j) {
       const Eigen::Vector3d d = cloud.p_G[i] - cloud.p_G[j];
       if (d.norm() > r) continue;
+      const auto gap = std::abs(static_cast<long>(cloud.scan[i]) - static_cast<long>(cloud.scan[j]));
+      if (gap < static_cast<long>(min_gap)) continue;
       const Eigen::Matrix3d S =
           full(cloud.cov[i]) + full(cloud.cov[j]) + 2 * sigma * sigma * Eigen::Matrix3d::Identity();
       const double N = std::exp(-0.5 * d.dot(S.inverse() * d)) /
@@ -104,7 +106,7 @@ TEST_P(Backends, MatchesBruteForceWithoutCovariance) {
   const WorldCloud cloud = random_cloud(1500, false, 1);
   PairList pairs;
   radius_pairs(cloud.p_G, 0.08, &pairs);
-  const KernelSums got = backend()->sum(cloud, pairs, 0.08, 0.02);
+  const KernelSums got = backend()->sum(cloud, pairs, {0.08, 0.02});
   const Brute want = brute_force(cloud, 0.08, 0.02);
   EXPECT_EQ(got.pairs, want.pairs);
   EXPECT_GT(got.pairs, 1000u);
@@ -116,19 +118,34 @@ TEST_P(Backends, MatchesBruteForceWithCovariance) {
   const WorldCloud cloud = random_cloud(1200, true, 2);
   PairList pairs;
   radius_pairs(cloud.p_G, 0.1, &pairs);
-  const KernelSums got = backend()->sum(cloud, pairs, 0.1, 0.03);
+  const KernelSums got = backend()->sum(cloud, pairs, {0.1, 0.03});
   const Brute want = brute_force(cloud, 0.1, 0.03);
   EXPECT_EQ(got.pairs, want.pairs);
   EXPECT_NEAR(got.pair_sum, want.pair_sum, 1e-11 * want.pair_sum);
   EXPECT_NEAR(got.self_sum, want.self_sum, 1e-11 * want.self_sum);
 }
 
+TEST_P(Backends, ScanGapKeepsOnlyPairsOfDistantScans) {
+  const WorldCloud cloud = random_cloud(1500, true, 6);  // 50 points per scan
+  PairList pairs;
+  radius_pairs(cloud.p_G, 0.1, &pairs);
+  const KernelSums got = backend()->sum(cloud, pairs, {0.1, 0.03, 3});
+  const Brute want = brute_force(cloud, 0.1, 0.03, 3);
+  const Brute all = brute_force(cloud, 0.1, 0.03);
+  EXPECT_EQ(got.pairs, want.pairs);
+  EXPECT_LT(want.pairs, all.pairs);
+  EXPECT_GT(want.pairs, 100u);
+  EXPECT_NEAR(got.pair_sum, want.pair_sum, 1e-11 * want.pair_sum);
+  EXPECT_EQ(got.self_sum, 0.0);
+}
+
 TEST_P(Backends, SinglePointKnownAnswer) {
   WorldCloud cloud;
   cloud.p_G = {{1, 2, 3}};
   cloud.cov = {{0, 0, 0, 0, 0, 0}};
+  cloud.scan = {0};
   const double sigma = 0.05;
-  const KernelSums s = backend()->sum(cloud, PairList{}, 0.15, sigma);
+  const KernelSums s = backend()->sum(cloud, PairList{}, {0.15, sigma});
   // N(0; 2 sigma^2 I) = (2 pi 2 sigma^2)^(-3/2)
   EXPECT_NEAR(s.self_sum, std::pow(2 * kPi * 2 * sigma * sigma, -1.5), 1e-12);
   EXPECT_EQ(s.pairs, 0u);
@@ -140,8 +157,8 @@ TEST_P(Backends, CandidatesBeyondTheRadiusAreSkipped) {
   radius_pairs(cloud.p_G, 0.07, &exact);
   radius_pairs(cloud.p_G, 0.12, &wide);
   ASSERT_GT(wide.size(), exact.size());
-  const KernelSums a = backend()->sum(cloud, exact, 0.07, 0.03);
-  const KernelSums b = backend()->sum(cloud, wide, 0.07, 0.03);
+  const KernelSums a = backend()->sum(cloud, exact, {0.07, 0.03});
+  const KernelSums b = backend()->sum(cloud, wide, {0.07, 0.03});
   EXPECT_EQ(a.pairs, b.pairs);
   EXPECT_NEAR(a.pair_sum, b.pair_sum, 1e-13 * a.pair_sum);
 }
@@ -210,17 +227,23 @@ TEST(OpenCl, DeviceGridMatchesBruteForce) {
     for (auto& p : cloud.p_G) p = 3.0 * p - Eigen::Vector3d(1.5, 1.5, 10);  // many cells, < 0
     cloud.p_G.push_back(cloud.p_G[5]);  // a duplicate point
     cloud.cov.push_back(cloud.cov[5]);
+    cloud.scan.push_back(cloud.scan.back() + 1);
     auto backend = make_opencl_backend();
     ASSERT_TRUE(backend->has_device_grid());
-    const KernelSums got = backend->grid_sum(cloud, 0.2, 0.04);
+    const KernelSums got = backend->grid_sum(cloud, {0.2, 0.04});
     const Brute want = brute_force(cloud, 0.2, 0.04);
     EXPECT_EQ(got.pairs, want.pairs);
     EXPECT_GT(got.pairs, 1000u);
     EXPECT_NEAR(got.pair_sum, want.pair_sum, 1e-11 * want.pair_sum);
     EXPECT_NEAR(got.self_sum, want.self_sum, 1e-11 * want.self_sum);
-    EXPECT_EQ(backend->grid_sum(cloud, 0.2, 0.04).pair_sum, got.pair_sum);  // same bits
+    EXPECT_EQ(backend->grid_sum(cloud, {0.2, 0.04}).pair_sum, got.pair_sum);  // same bits
+    const KernelSums gapped = backend->grid_sum(cloud, {0.2, 0.04, 2});
+    const Brute want_gapped = brute_force(cloud, 0.2, 0.04, 2);
+    EXPECT_EQ(gapped.pairs, want_gapped.pairs);
+    EXPECT_NEAR(gapped.pair_sum, want_gapped.pair_sum, 1e-11 * want_gapped.pair_sum);
+    EXPECT_EQ(gapped.self_sum, 0.0);
   }
-  EXPECT_THROW(make_cpu_backend()->grid_sum(WorldCloud{}, 0.1, 0.1), Error);
+  EXPECT_THROW(make_cpu_backend()->grid_sum(WorldCloud{}, {0.1, 0.1}), Error);
 }
 
 TEST(OpenCl, DeviceGridAndPairListAgree) {
@@ -268,6 +291,25 @@ TEST(Radius, DerivedFromTheLargestKernelStdDeviation) {
   options.radius = 0.3;
   CostFunction fixed(scene.log, scene.trajectory, options, make_cpu_backend());
   EXPECT_EQ(fixed.resolve_radius(c), 0.3);
+}
+
+TEST(Cost, MeanIsTheAverageGaussianOverDistantScanPairs) {
+  const Scene scene = corridor_scene(60, 200);
+  CostOptions options;
+  options.radius = 0.15;
+  options.kind = CostKind::kMean;
+  options.min_scan_gap = 10;
+  CostFunction cpu(scene.log, scene.trajectory, options, make_cpu_backend());
+  CostFunction gpu(scene.log, scene.trajectory, options, make_opencl_backend());
+  const Calibration c{0.1, 0.05, -0.1, 0.02, 0.03, -0.1, 1.0, 0.0};
+  const CostEvaluation a = cpu.evaluate(c), b = gpu.evaluate(c);
+  const Brute want = brute_force(cpu.cloud(), 0.15, options.sigma, 10);
+  EXPECT_EQ(a.pairs, want.pairs);
+  EXPECT_NEAR(a.cost, -want.pair_sum / static_cast<double>(want.pairs), 1e-12 * std::abs(a.cost));
+  EXPECT_NEAR(b.cost, a.cost, 1e-10 * std::abs(a.cost));
+  EXPECT_NEAR(a.entropy, -std::log(-a.cost), 1e-12);
+  EXPECT_EQ(cost_kind_from_name("mean"), CostKind::kMean);
+  EXPECT_THROW(cost_kind_from_name("median"), Error);
 }
 
 TEST(Cost, NoOverlapIsAnError) {

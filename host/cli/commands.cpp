@@ -74,7 +74,7 @@ json calibration_json(const Calibration& c) {
 
 // Flags shared by `cost` and `calibrate`.
 struct CostFlags {
-  std::string poses, scans, backend = "opencl", device, neighbours = "grid";
+  std::string poses, scans, backend = "opencl", device, neighbours = "grid", cost = "paper";
   CostOptions options;
   double pose_sigma_rot_deg = 0;
 
@@ -85,6 +85,14 @@ struct CostFlags {
                     "Lidar scans, one per line: t angle_min angle_increment range_min range_max "
                     "r_0 ... (rad, m)")
         ->required();
+    cmd->add_option("--cost", cost,
+                    "paper: the paper's sum over all pairs i <= j; mean: the mean Gaussian over "
+                    "pairs from scans --min-scan-gap or more apart (no density bias, docs/cost.md)")
+        ->check(CLI::IsMember({"paper", "mean"}))
+        ->capture_default_str();
+    cmd->add_option("--min-scan-gap", options.min_scan_gap,
+                    "With --cost mean: pairs only between scans at least this many scans apart")
+        ->capture_default_str();
     cmd->add_option("--sigma", options.sigma, "Kernel standard deviation, m")
         ->capture_default_str();
     cmd->add_option("--radius", options.radius,
@@ -113,6 +121,7 @@ struct CostFlags {
     CostOptions o = options;
     o.pose_sigma_rot = deg2rad(pose_sigma_rot_deg);
     o.device_grid = neighbours == "grid";
+    o.kind = cost_kind_from_name(cost);
     std::string why;
     if (!o.IsValid(&why)) throw Error(why);
     return o;
@@ -163,6 +172,7 @@ void add_cost_command(CLI::App& app) {
                   {"seconds", e.seconds},
                   {"radius", e.radius},
                   {"sigma", options.sigma},
+                  {"cost_kind", cost_kind_name(options.kind)},
                   {"scans_used", e.scans_used},
                   {"scans_dropped", e.scans_dropped},
                   {"backend", cost.backend().name()},
@@ -294,6 +304,8 @@ void add_calibrate_command(CLI::App& app) {
                       {"scans_dropped", r.final_evaluation.scans_dropped},
                       {"radius", radius},
                       {"sigma", cost_options.sigma},
+                      {"cost_kind", cost_kind_name(cost_options.kind)},
+                      {"min_scan_gap", cost_options.min_scan_gap},
                       {"pose_sigma_pos", cost_options.pose_sigma_pos},
                       {"pose_sigma_rot_deg", flags->pose_sigma_rot_deg},
                       {"neighbour_searches", cost.neighbour_searches()}};

@@ -135,6 +135,7 @@ struct CellGrid {
   static constexpr int kKeyBits = 21;  // per axis, as KEY_BITS in rqe_grid.cl
   std::vector<std::pair<std::uint64_t, std::uint32_t>> order;  // (cell key, point)
   std::vector<double> p, cov;                                 // in cell order
+  std::vector<cl_uint> scan;                                  // in cell order
   std::vector<cl_ulong> cell_keys;                            // sorted, unique
   std::vector<cl_uint> cell_start;                            // cell c: [start[c], start[c+1])
   std::vector<cl_uint> point_cell;
@@ -159,6 +160,7 @@ struct CellGrid {
     std::sort(order.begin(), order.end());  // ties by point index: deterministic
     p.resize(3 * cloud.size());
     cov.resize(6 * cloud.size());
+    scan.resize(cloud.size());
     cell_keys.clear();
     cell_start.clear();
     point_cell.resize(cloud.size());
@@ -166,6 +168,7 @@ struct CellGrid {
       const std::uint32_t i = order[n].second;
       std::copy_n(cloud.p_G[i].data(), 3, &p[3 * n]);
       std::copy_n(cloud.cov[i].data(), 6, &cov[6 * n]);
+      scan[n] = cloud.scan[i];
       if (cell_keys.empty() || cell_keys.back() != order[n].first) {
         cell_keys.push_back(order[n].first);
         cell_start.push_back(static_cast<cl_uint>(n));
@@ -196,21 +199,24 @@ class OpenClBackend final : public CostBackend {
   std::string name() const override { return "opencl"; }
   bool has_device_grid() const override { return true; }
 
-  KernelSums grid_sum(const WorldCloud& cloud, double radius, double sigma) override {
+  KernelSums grid_sum(const WorldCloud& cloud, const KernelParams& params) override {
     if (cloud.size() >= std::numeric_limits<cl_int>::max()) {
       throw Error("OpenCL: too many points for one evaluation");
     }
+    cloud.check_consistent();
     KernelSums sums;
     if (cloud.size() == 0) return sums;
     try {
-      grid_.build(cloud, radius);
+      grid_.build(cloud, params.radius);
       const auto n_points = static_cast<cl_uint>(cloud.size());
       const auto n_cells = static_cast<cl_int>(grid_.cell_keys.size());
       const std::size_t point_bytes = cloud.size() * 3 * sizeof(double);
       const std::size_t cov_bytes = cloud.size() * 6 * sizeof(double);
+      const std::size_t scan_bytes = cloud.size() * sizeof(cl_uint);
       auto& q = rt_->queue;
       reserve(&points_, &points_capacity_, point_bytes, CL_MEM_READ_ONLY);
       reserve(&covariances_, &covariances_capacity_, cov_bytes, CL_MEM_READ_ONLY);
+      reserve(&scans_, &scans_capacity_, scan_bytes, CL_MEM_READ_ONLY);
       reserve(&cell_keys_, &cell_keys_capacity_, grid_.cell_keys.size() * sizeof(cl_ulong),
               CL_MEM_READ_ONLY);
       reserve(&cell_start_, &cell_start_capacity_, grid_.cell_start.size() * sizeof(cl_uint),
@@ -219,6 +225,7 @@ class OpenClBackend final : public CostBackend {
               CL_MEM_READ_ONLY);
       q.enqueueWriteBuffer(points_, CL_FALSE, 0, point_bytes, grid_.p.data());
       q.enqueueWriteBuffer(covariances_, CL_FALSE, 0, cov_bytes, grid_.cov.data());
+      q.enqueueWriteBuffer(scans_, CL_FALSE, 0, scan_bytes, grid_.scan.data());
       q.enqueueWriteBuffer(cell_keys_, CL_FALSE, 0, grid_.cell_keys.size() * sizeof(cl_ulong),
                            grid_.cell_keys.data());
       q.enqueueWriteBuffer(cell_start_, CL_FALSE, 0, grid_.cell_start.size() * sizeof(cl_uint),
@@ -234,16 +241,18 @@ class OpenClBackend final : public CostBackend {
       cl::Kernel& k = grid_kernel_;
       k.setArg(0, points_);
       k.setArg(1, covariances_);
-      k.setArg(2, cell_keys_);
-      k.setArg(3, cell_start_);
-      k.setArg(4, point_cell_);
-      k.setArg(5, n_points);
-      k.setArg(6, n_cells);
-      k.setArg(7, radius * radius);
-      k.setArg(8, 2 * sigma * sigma);
-      k.setArg(9, partial_sums_);
-      k.setArg(10, partial_counts_);
-      k.setArg(11, partial_self_);
+      k.setArg(2, scans_);
+      k.setArg(3, cell_keys_);
+      k.setArg(4, cell_start_);
+      k.setArg(5, point_cell_);
+      k.setArg(6, n_points);
+      k.setArg(7, n_cells);
+      k.setArg(8, params.radius * params.radius);
+      k.setArg(9, 2 * params.sigma * params.sigma);
+      k.setArg(10, static_cast<cl_uint>(params.min_scan_gap));
+      k.setArg(11, partial_sums_);
+      k.setArg(12, partial_counts_);
+      k.setArg(13, partial_self_);
       q.enqueueNDRangeKernel(k, cl::NullRange, cl::NDRange(groups * wg_), cl::NDRange(wg_));
       host_sums_.resize(2 * groups);
       host_counts_.resize(2 * groups);
@@ -264,16 +273,17 @@ class OpenClBackend final : public CostBackend {
   }
   std::string device() const override { return device_name_; }
 
-  KernelSums sum(const WorldCloud& cloud, const PairList& candidates, double radius,
-                 double sigma) override {
+  KernelSums sum(const WorldCloud& cloud, const PairList& candidates,
+                 const KernelParams& params) override {
     if (candidates.size() > std::numeric_limits<cl_uint>::max() ||
         cloud.size() > std::numeric_limits<cl_uint>::max()) {
       throw Error("OpenCL: too many points or pairs for one evaluation");
     }
+    cloud.check_consistent();
     KernelSums sums;
     if (cloud.size() == 0) return sums;
     try {
-      const double s2 = 2 * sigma * sigma;
+      const double s2 = 2 * params.sigma * params.sigma;
       upload(cloud, candidates);
       const auto n_pairs = static_cast<cl_uint>(candidates.size());
       const auto n_points = static_cast<cl_uint>(cloud.size());
@@ -282,15 +292,18 @@ class OpenClBackend final : public CostBackend {
         ensure_partials(groups);
         pair_kernel_.setArg(0, points_);
         pair_kernel_.setArg(1, covariances_);
-        pair_kernel_.setArg(2, first_);
-        pair_kernel_.setArg(3, second_);
-        pair_kernel_.setArg(4, n_pairs);
-        pair_kernel_.setArg(5, radius * radius);
-        pair_kernel_.setArg(6, s2);
-        pair_kernel_.setArg(7, partial_sums_);
-        pair_kernel_.setArg(8, partial_counts_);
+        pair_kernel_.setArg(2, scans_);
+        pair_kernel_.setArg(3, first_);
+        pair_kernel_.setArg(4, second_);
+        pair_kernel_.setArg(5, n_pairs);
+        pair_kernel_.setArg(6, params.radius * params.radius);
+        pair_kernel_.setArg(7, s2);
+        pair_kernel_.setArg(8, static_cast<cl_uint>(params.min_scan_gap));
+        pair_kernel_.setArg(9, partial_sums_);
+        pair_kernel_.setArg(10, partial_counts_);
         run(pair_kernel_, groups, &sums.pair_sum, &sums.pairs);
       }
+      if (params.min_scan_gap > 0) return sums;  // no self terms
       const std::size_t groups = group_count(n_points);
       ensure_partials(groups);
       self_kernel_.setArg(0, covariances_);
@@ -327,6 +340,9 @@ class OpenClBackend final : public CostBackend {
     reserve(&covariances_, &covariances_capacity_, cov_bytes, CL_MEM_READ_ONLY);
     rt_->queue.enqueueWriteBuffer(points_, CL_FALSE, 0, point_bytes, cloud.p_G.front().data());
     rt_->queue.enqueueWriteBuffer(covariances_, CL_FALSE, 0, cov_bytes, cloud.cov.front().data());
+    const std::size_t scan_bytes = cloud.size() * sizeof(cl_uint);
+    reserve(&scans_, &scans_capacity_, scan_bytes, CL_MEM_READ_ONLY);
+    rt_->queue.enqueueWriteBuffer(scans_, CL_FALSE, 0, scan_bytes, cloud.scan.data());
     // Pair lists change only when the neighbour search runs again.
     const std::size_t pair_bytes = candidates.size() * sizeof(cl_uint);
     bool grown = reserve(&first_, &first_capacity_, pair_bytes, CL_MEM_READ_ONLY);
@@ -370,8 +386,8 @@ class OpenClBackend final : public CostBackend {
   cl::Kernel pair_kernel_, self_kernel_, grid_kernel_;
   std::string device_name_;
   cl::Buffer points_, covariances_, first_, second_, partial_sums_, partial_counts_;
-  cl::Buffer cell_keys_, cell_start_, point_cell_, partial_self_;
-  std::size_t cell_keys_capacity_ = 0, cell_start_capacity_ = 0, point_cell_capacity_ = 0,
+  cl::Buffer scans_, cell_keys_, cell_start_, point_cell_, partial_self_;
+  std::size_t scans_capacity_ = 0, cell_keys_capacity_ = 0, cell_start_capacity_ = 0, point_cell_capacity_ = 0,
               partial_self_capacity_ = 0;
   CellGrid grid_;
   std::size_t points_capacity_ = 0, covariances_capacity_ = 0, first_capacity_ = 0,

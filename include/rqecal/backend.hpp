@@ -10,10 +10,18 @@
 
 namespace rqecal {
 
+// What a backend sums: pairs within `radius`, Gaussians of width `sigma`, and only pairs whose
+// scans are at least `min_scan_gap` apart (0 keeps every pair and adds the self terms).
+struct KernelParams {
+  double radius = 0;  // m
+  double sigma = 0;   // m
+  std::uint32_t min_scan_gap = 0;
+};
+
 struct KernelSums {
   double pair_sum = 0;      // sum over counted pairs i < j of N(x_i - x_j; S_ij)
-  double self_sum = 0;      // sum over points of N(0; S_ii)
-  std::uint64_t pairs = 0;  // candidate pairs with |x_i - x_j| <= radius
+  double self_sum = 0;      // sum over points of N(0; S_ii); 0 when min_scan_gap > 0
+  std::uint64_t pairs = 0;  // counted pairs: |x_i - x_j| <= radius, scans min_scan_gap apart
 };
 
 class CostBackend {
@@ -23,13 +31,13 @@ class CostBackend {
   virtual std::string device() const = 0;
   // S_ij = Sigma_i + Sigma_j + 2 sigma^2 I,  N(d; S) = exp(-d^T S^-1 d / 2) / sqrt((2 pi)^3 det S).
   // Candidates farther apart than `radius` are skipped, so a list built with a skin is exact.
-  virtual KernelSums sum(const WorldCloud& cloud, const PairList& candidates, double radius,
-                         double sigma) = 0;
+  virtual KernelSums sum(const WorldCloud& cloud, const PairList& candidates,
+                         const KernelParams& params) = 0;
 
   // Backends that find the pairs themselves (the OpenCL engine, with a grid on the device) say so
   // and sum over every pair within `radius` with no pair list from the host.
   virtual bool has_device_grid() const { return false; }
-  virtual KernelSums grid_sum(const WorldCloud& cloud, double radius, double sigma);
+  virtual KernelSums grid_sum(const WorldCloud& cloud, const KernelParams& params);
 };
 
 std::unique_ptr<CostBackend> make_cpu_backend();

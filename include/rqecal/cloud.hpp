@@ -28,6 +28,8 @@ struct WorldCloud {
   std::size_t scans_dropped = 0;  // scans whose stamp + time offset lies outside the poses
 
   std::size_t size() const { return p_G.size(); }
+  // Throws rqecal::Error unless p_G, cov and scan have the same length.
+  void check_consistent() const;
 };
 
 // Q = diag(pos^2 I, rot^2 I): pos in egomotion units, rot in radians.

@@ -1,8 +1,11 @@
 #pragma once
 // The calibration cost: the negative Gaussian pair sum of the Renyi quadratic entropy (Lambert et
 // al., MFI 2016) of the world cloud, over pairs i <= j (self terms included) within a radius r.
-//   cost = -sum_{i<=j, |x_i - x_j| <= r} N(x_i - x_j; Sigma_i + Sigma_j + 2 sigma^2 I)
-//   entropy H = -log((2 sum_{i<j} N + sum_i N_ii) / M^2)   [nats], M = number of points
+//   paper: cost = -sum_{i<=j, |x_i - x_j| <= r} N(x_i - x_j; Sigma_i + Sigma_j + 2 sigma^2 I)
+//          entropy H = -log((2 sum_{i<j} N + sum_i N_ii) / M^2)   [nats], M = number of points
+//   mean:  cost = -(sum of N over the pairs within r whose scans are >= min_scan_gap apart) /
+//          (their number); entropy H = -log(-cost). The mean takes away the sum's reward for
+//          point density, which biases the paper's minimum (docs/cost.md).
 #include <memory>
 #include <string>
 
@@ -14,7 +17,15 @@
 
 namespace rqecal {
 
+enum class CostKind { kPaper, kMean };
+
+// "paper" or "mean"; throws rqecal::Error otherwise.
+CostKind cost_kind_from_name(const std::string& name);
+const char* cost_kind_name(CostKind kind);
+
 struct CostOptions {
+  CostKind kind = CostKind::kPaper;
+  std::uint32_t min_scan_gap = 20;  // mean: pairs from scans at least this many scans apart
   double sigma = 0.05;           // isotropic kernel standard deviation, m
   double radius = 0;             // neighbour radius r, m; 0 derives it (below)
   double radius_stddevs = 3;     // derived r = radius_stddevs * largest pair-kernel std deviation
@@ -28,10 +39,10 @@ struct CostOptions {
 
 struct CostEvaluation {
   std::size_t points = 0;
-  std::uint64_t pairs = 0;  // pairs i < j within r
+  std::uint64_t pairs = 0;  // pairs i < j within r (mean: those counted)
   std::size_t scans_used = 0;
   std::size_t scans_dropped = 0;
-  double sum = 0;      // sum over i <= j, self terms included
+  double sum = 0;      // sum over i <= j, self terms included (mean: over the counted pairs)
   double cost = 0;     // -sum
   double entropy = 0;  // nats
   double radius = 0;   // m
@@ -63,6 +74,7 @@ class CostFunction {
  private:
   bool candidates_valid() const;
   KernelSums list_sum();  // over the FLANN pair list, with the skin
+  KernelParams kernel_params() const;
 
   const LidarLog& log_;
   const Trajectory& trajectory_;
