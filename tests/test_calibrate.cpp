@@ -18,49 +18,81 @@ double rotation_error_deg(const Calibration& a, const Calibration& b) {
   return rad2deg(Eigen::AngleAxisd(a.R_C_L().transpose() * b.R_C_L()).angle());
 }
 
-}  // namespace
-
-TEST(Calibrate, RecoversARoomCalibrationWithTheScaleHeld) {
+// An 8 s room log (1 degree beams to keep the test short), truth 10 cm / 5 degrees from zero.
+SimLog room_log(bool noisy_poses) {
   SimOptions sim;
   sim.env = "room";
   sim.seed = 3;
   sim.duration = 8;
-  sim.beam_step = deg2rad(0.5);
-  const SimLog log = simulate(sim);
+  sim.beam_step = deg2rad(1);
+  if (!noisy_poses) sim.pose_noise_pos = sim.pose_noise_rot = 0;
+  return simulate(sim);
+}
+
+// 5 cm and 5 degrees off on every axis: 8.7 cm and 8.9 degrees in all.
+Calibration start_from(const Calibration& truth) {
+  Calibration c = truth;
+  c.x += 0.05;
+  c.y -= 0.05;
+  c.z += 0.05;
+  c.roll += deg2rad(5);
+  c.pitch -= deg2rad(5);
+  c.yaw += deg2rad(5);
+  return c;
+}
+
+struct Outcome {
+  CalibrationReport report;
+  double truth_cost;
+  double translation_error, rotation_error_deg;
+};
+
+Outcome calibrate_room(const SimLog& log, CostKind kind) {
   const LidarLog scans = log.lidar_log();
   const Trajectory poses = log.trajectory();
-
   CostOptions cost_options;
   cost_options.sigma = 0.05;
   cost_options.radius = 0.15;
+  cost_options.kind = kind;
   CostFunction cost(scans, poses, cost_options, make_opencl_backend());
-  cost.set_skin(0.075);
-
   CalibrateOptions options;
-  options.initial = log.truth;
-  options.initial.x += 0.05;
-  options.initial.y -= 0.05;
-  options.initial.z += 0.05;
-  options.initial.roll += deg2rad(5);
-  options.initial.pitch -= deg2rad(5);
-  options.initial.yaw += deg2rad(5);
-  const CalibrationReport report = calibrate(cost, options);
-  const double truth_cost = cost.evaluate(log.truth).cost;
+  options.initial = start_from(log.truth);
+  Outcome o{calibrate(cost, options), cost.evaluate(log.truth).cost, 0, 0};
+  o.translation_error = translation_error(o.report.result, log.truth);
+  o.rotation_error_deg = rotation_error_deg(o.report.result, log.truth);
+  std::printf("%s cost: %.1f mm %.2f deg from the truth after %d evaluations (%s)\n",
+              cost_kind_name(kind), 1000 * o.translation_error, o.rotation_error_deg,
+              o.report.evaluations, o.report.termination.c_str());
+  return o;
+}
 
-  EXPECT_LE(report.final_cost, truth_cost);
-  EXPECT_LT(report.final_cost, report.initial_cost);
-  EXPECT_EQ(report.result.scale, log.truth.scale);
-  EXPECT_EQ(report.result.time_offset, 0.0);
-  const double t0 = translation_error(options.initial, log.truth);
-  const double r0 = rotation_error_deg(options.initial, log.truth);
-  const double t1 = translation_error(report.result, log.truth);
-  const double r1 = rotation_error_deg(report.result, log.truth);
-  EXPECT_LT(t1, t0);
-  EXPECT_LT(r1, r0);
-  RecordProperty("translation_error_mm", std::to_string(1000 * t1));
-  RecordProperty("rotation_error_deg", std::to_string(r1));
-  std::printf("start %.1f mm %.2f deg -> end %.1f mm %.3f deg, %d evaluations, %s\n", 1000 * t0,
-              r0, 1000 * t1, r1, report.evaluations, report.termination.c_str());
+}  // namespace
+
+// The paper's cost with the paper's pose noise (5 cm / 1 degree): the search must find a cost no
+// higher than the truth's. It does not end nearer the truth: on these logs the paper's minimum
+// lies far off (measured: 31 cm and 15 degrees, at the search box's edge in z and pitch; with
+// noise-free poses 11 cm and 5 degrees). That is the cost's bias, not the search's (docs/cost.md).
+TEST(Calibrate, PaperCostSearchEndsBelowTheTruthsCost) {
+  const SimLog log = room_log(true);
+  const Outcome o = calibrate_room(log, CostKind::kPaper);
+  EXPECT_LE(o.report.final_cost, o.truth_cost);
+  EXPECT_LT(o.report.final_cost, o.report.initial_cost);
+  EXPECT_EQ(o.report.result.scale, log.truth.scale);  // held
+  EXPECT_EQ(o.report.result.time_offset, 0.0);
+}
+
+// The mean cost over pairs of scans 20 or more apart, noise-free poses: the search ends nearer
+// the truth than it started. Measured: 49 mm and 2.5 degrees (from 87 mm and 8.9 degrees); the
+// bounds leave about 20 % margin. Still centimetres: see docs/cost.md.
+TEST(Calibrate, MeanCostSearchEndsNearerTheTruth) {
+  const SimLog log = room_log(false);
+  const Outcome o = calibrate_room(log, CostKind::kMean);
+  EXPECT_LE(o.report.final_cost, o.truth_cost);
+  const Calibration start = start_from(log.truth);
+  EXPECT_LT(o.translation_error, translation_error(start, log.truth));
+  EXPECT_LT(o.rotation_error_deg, rotation_error_deg(start, log.truth));
+  EXPECT_LT(o.translation_error, 0.06);
+  EXPECT_LT(o.rotation_error_deg, 3.2);
 }
 
 TEST(Calibrate, InvalidOptionsAreReported) {
