@@ -28,15 +28,21 @@ __constant int kStencil[13][3] = {{1, 0, 0},  {-1, 1, 0}, {0, 1, 0},  {1, 1, 0},
                                   {0, -1, 1}, {1, -1, 1}, {-1, 0, 1}, {0, 0, 1},  {1, 0, 1},
                                   {-1, 1, 1}, {0, 1, 1},  {1, 1, 1}};
 
+// Without point covariances (isotropic != 0) every pair has S = s2 I, so the sum is of
+// exp(-d^2 / (2 s2)) alone and the caller applies the common normalisation once.
 inline void accumulate(__global const REAL* p, __global const REAL* cov, __global const uint* scan,
                        const uint i, const uint begin, const uint end, const REAL r2,
-                       const REAL s2, const uint min_gap, REAL* sum, uint* count) {
+                       const REAL s2, const uint min_gap, const int isotropic, REAL* sum,
+                       uint* count) {
   const REAL px = p[3 * i], py = p[3 * i + 1], pz = p[3 * i + 2];
   const uint scan_i = scan[i];
+  const REAL minus_half_inv_s2 = -0.5 / s2;
   for (uint j = begin; j < end; ++j) {
     const REAL dx = px - p[3 * j], dy = py - p[3 * j + 1], dz = pz - p[3 * j + 2];
-    if (dx * dx + dy * dy + dz * dz <= r2 && scan_gap(scan_i, scan[j]) >= min_gap) {
-      *sum += gaussian(dx, dy, dz, cov + 6 * i, cov + 6 * j, s2);
+    const REAL d2 = dx * dx + dy * dy + dz * dz;
+    if (d2 <= r2 && scan_gap(scan_i, scan[j]) >= min_gap) {
+      *sum += isotropic ? exp(d2 * minus_half_inv_s2)
+                        : gaussian(dx, dy, dz, cov + 6 * i, cov + 6 * j, s2);
       ++*count;
     }
   }
@@ -46,7 +52,7 @@ __kernel __attribute__((reqd_work_group_size(WG, 1, 1))) void grid_sum(
     __global const REAL* p, __global const REAL* cov, __global const uint* scan,
     __global const ulong* cell_keys, __global const uint* cell_start,
     __global const uint* point_cell, const uint n_points, const int n_cells, const REAL r2,
-    const REAL s2, const uint min_gap, __global REAL* partial_sums,
+    const REAL s2, const uint min_gap, const int isotropic, __global REAL* partial_sums,
     __global uint* partial_counts, __global REAL* partial_self) {
   __local REAL sums[WG];
   __local uint counts[WG];
@@ -55,7 +61,8 @@ __kernel __attribute__((reqd_work_group_size(WG, 1, 1))) void grid_sum(
   uint count = 0;
   if (i < n_points) {
     const uint c = point_cell[i];
-    accumulate(p, cov, scan, i, i + 1, cell_start[c + 1], r2, s2, min_gap, &sum, &count);
+    accumulate(p, cov, scan, i, i + 1, cell_start[c + 1], r2, s2, min_gap, isotropic, &sum,
+               &count);
     const ulong key = cell_keys[c];
     const long cx = (long)(key & KEY_MASK), cy = (long)((key >> KEY_BITS) & KEY_MASK),
                cz = (long)(key >> (2 * KEY_BITS));
@@ -64,11 +71,13 @@ __kernel __attribute__((reqd_work_group_size(WG, 1, 1))) void grid_sum(
                               cell_key(cx + kStencil[s][0], cy + kStencil[s][1],
                                        cz + kStencil[s][2]));
       if (n >= 0) {
-        accumulate(p, cov, scan, i, cell_start[n], cell_start[n + 1], r2, s2, min_gap, &sum,
-                   &count);
+        accumulate(p, cov, scan, i, cell_start[n], cell_start[n + 1], r2, s2, min_gap, isotropic,
+                   &sum, &count);
       }
     }
-    if (min_gap == 0) self = gaussian(0, 0, 0, cov + 6 * i, cov + 6 * i, s2);
+    const REAL norm = 1.0 / sqrt(TWO_PI_CUBED * s2 * s2 * s2);  // N(0; s2 I)
+    if (isotropic) sum *= norm;
+    if (min_gap == 0) self = isotropic ? norm : gaussian(0, 0, 0, cov + 6 * i, cov + 6 * i, s2);
   }
   reduce_group(sums, counts, sum, count, partial_sums, partial_counts);
   // The self terms reuse the local buffers after the first reduction.

@@ -139,11 +139,15 @@ struct CellGrid {
   std::vector<cl_ulong> cell_keys;                            // sorted, unique
   std::vector<cl_uint> cell_start;                            // cell c: [start[c], start[c+1])
   std::vector<cl_uint> point_cell;
+  bool isotropic = true;  // every covariance is zero: the kernel needs no cov buffer
 
   void build(const WorldCloud& cloud, double radius) {
     Eigen::Vector3d lo = cloud.p_G.front();
     for (const auto& x : cloud.p_G) lo = lo.cwiseMin(x);
     const double limit = static_cast<double>((1ULL << kKeyBits) - 2);
+    isotropic = std::all_of(cloud.cov.begin(), cloud.cov.end(), [](const SymMat3& c) {
+      return c == SymMat3{0, 0, 0, 0, 0, 0};
+    });
     order.resize(cloud.size());
     for (std::size_t i = 0; i < cloud.size(); ++i) {
       // +1 keeps the stencil's -1 neighbours non-negative.
@@ -167,7 +171,7 @@ struct CellGrid {
     for (std::size_t n = 0; n < order.size(); ++n) {
       const std::uint32_t i = order[n].second;
       std::copy_n(cloud.p_G[i].data(), 3, &p[3 * n]);
-      std::copy_n(cloud.cov[i].data(), 6, &cov[6 * n]);
+      if (!isotropic) std::copy_n(cloud.cov[i].data(), 6, &cov[6 * n]);
       scan[n] = cloud.scan[i];
       if (cell_keys.empty() || cell_keys.back() != order[n].first) {
         cell_keys.push_back(order[n].first);
@@ -224,7 +228,9 @@ class OpenClBackend final : public CostBackend {
       reserve(&point_cell_, &point_cell_capacity_, grid_.point_cell.size() * sizeof(cl_uint),
               CL_MEM_READ_ONLY);
       q.enqueueWriteBuffer(points_, CL_FALSE, 0, point_bytes, grid_.p.data());
-      q.enqueueWriteBuffer(covariances_, CL_FALSE, 0, cov_bytes, grid_.cov.data());
+      if (!grid_.isotropic) {
+        q.enqueueWriteBuffer(covariances_, CL_FALSE, 0, cov_bytes, grid_.cov.data());
+      }
       q.enqueueWriteBuffer(scans_, CL_FALSE, 0, scan_bytes, grid_.scan.data());
       q.enqueueWriteBuffer(cell_keys_, CL_FALSE, 0, grid_.cell_keys.size() * sizeof(cl_ulong),
                            grid_.cell_keys.data());
@@ -250,9 +256,10 @@ class OpenClBackend final : public CostBackend {
       k.setArg(8, params.radius * params.radius);
       k.setArg(9, 2 * params.sigma * params.sigma);
       k.setArg(10, static_cast<cl_uint>(params.min_scan_gap));
-      k.setArg(11, partial_sums_);
-      k.setArg(12, partial_counts_);
-      k.setArg(13, partial_self_);
+      k.setArg(11, static_cast<cl_int>(grid_.isotropic));
+      k.setArg(12, partial_sums_);
+      k.setArg(13, partial_counts_);
+      k.setArg(14, partial_self_);
       q.enqueueNDRangeKernel(k, cl::NullRange, cl::NDRange(groups * wg_), cl::NDRange(wg_));
       host_sums_.resize(2 * groups);
       host_counts_.resize(2 * groups);
