@@ -1,6 +1,7 @@
 #include "rqecal/neighbours.hpp"
 
 #include <algorithm>
+#include <exception>
 #include <cmath>
 #include <limits>
 #include <thread>
@@ -57,7 +58,7 @@ void radius_pairs(const std::vector<Eigen::Vector3d>& points, double radius, Pai
   std::size_t workers = threads > 0 ? threads : std::max(1u, std::thread::hardware_concurrency());
   workers = std::min<std::size_t>(workers, std::max<std::size_t>(1, n / 4096));
   std::vector<Chunk> chunks(workers);
-  auto search = [&](std::size_t w) {
+  auto search_range = [&](std::size_t w) {
     const std::size_t begin = n * w / workers, end = n * (w + 1) / workers;
     Chunk& chunk = chunks[w];
     UpperNeighbours result(radius_squared, &chunk.second);
@@ -70,10 +71,21 @@ void radius_pairs(const std::vector<Eigen::Vector3d>& points, double radius, Pai
       chunk.first.resize(chunk.second.size(), static_cast<std::uint32_t>(i));
     }
   };
+  std::vector<std::exception_ptr> errors(workers);
+  auto search = [&](std::size_t w) {
+    try {
+      search_range(w);
+    } catch (...) {
+      errors[w] = std::current_exception();  // rethrown on the calling thread
+    }
+  };
   std::vector<std::thread> pool;
   for (std::size_t w = 1; w < workers; ++w) pool.emplace_back(search, w);
   search(0);
   for (auto& t : pool) t.join();
+  for (const auto& e : errors) {
+    if (e) std::rethrow_exception(e);
+  }
 
   std::size_t total = 0;
   for (const Chunk& c : chunks) total += c.first.size();

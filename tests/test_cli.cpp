@@ -112,6 +112,9 @@ TEST(Cli, UnknownOptionsAndNamesAreRejected) {
   EXPECT_NE(r.output.find("no free parameter"), std::string::npos);
   r = run("cost --poses " + poses + " --scans " + scans + " --calib 0,0,0,0,0,0,1 --backend gpu");
   EXPECT_NE(r.code, 0);
+  r = run(base + "--out /nonexistent/dir/calib.json");
+  EXPECT_NE(r.code, 0);
+  EXPECT_NE(r.output.find("cannot write the output"), std::string::npos) << r.output;
   r = run("frobnicate");
   EXPECT_NE(r.code, 0);
 }

@@ -3,6 +3,7 @@
 #include <cmath>
 #include <cstdio>
 #include <filesystem>
+#include <fstream>
 #include <memory>
 #include <sstream>
 
@@ -134,6 +135,15 @@ struct CostFlags {
   }
 };
 
+void check_writable(const std::string& path) {
+  const std::string probe = path + ".probe";
+  {
+    std::ofstream out(probe);
+    if (!out) throw Error(path + ": cannot write the output here");
+  }
+  std::remove(probe.c_str());
+}
+
 void print_json(const json& j) { std::printf("%s\n", j.dump(2).c_str()); }
 
 }  // namespace
@@ -259,6 +269,7 @@ void add_calibrate_command(CLI::App& app) {
     }
     std::string why;
     if (!options.IsValid(&why)) throw Error(why);
+    if (!a->out.empty()) check_writable(a->out);  // fail now, not after the search
     const CostOptions cost_options = flags->cost_options();
     const Trajectory trajectory = load_tum_poses(flags->poses);
     const LidarLog log = load_scans(flags->scans);
