@@ -183,6 +183,12 @@ struct CellGrid {
   }
 };
 
+template <typename... Args>
+void set_args(cl::Kernel& kernel, const Args&... args) {
+  cl_uint index = 0;
+  (kernel.setArg(index++, args), ...);
+}
+
 class OpenClBackend final : public CostBackend {
  public:
   explicit OpenClBackend(const OpenClOptions& options) : wg_(options.work_group_size) {
@@ -217,49 +223,30 @@ class OpenClBackend final : public CostBackend {
       const std::size_t point_bytes = cloud.size() * 3 * sizeof(double);
       const std::size_t cov_bytes = cloud.size() * 6 * sizeof(double);
       const std::size_t scan_bytes = cloud.size() * sizeof(cl_uint);
-      auto& q = rt_->queue;
-      reserve(&points_, &points_capacity_, point_bytes, CL_MEM_READ_ONLY);
-      reserve(&covariances_, &covariances_capacity_, cov_bytes, CL_MEM_READ_ONLY);
-      reserve(&scans_, &scans_capacity_, scan_bytes, CL_MEM_READ_ONLY);
-      reserve(&cell_keys_, &cell_keys_capacity_, grid_.cell_keys.size() * sizeof(cl_ulong),
-              CL_MEM_READ_ONLY);
-      reserve(&cell_start_, &cell_start_capacity_, grid_.cell_start.size() * sizeof(cl_uint),
-              CL_MEM_READ_ONLY);
-      reserve(&point_cell_, &point_cell_capacity_, grid_.point_cell.size() * sizeof(cl_uint),
-              CL_MEM_READ_ONLY);
-      q.enqueueWriteBuffer(points_, CL_FALSE, 0, point_bytes, grid_.p.data());
-      if (!grid_.isotropic) {
-        q.enqueueWriteBuffer(covariances_, CL_FALSE, 0, cov_bytes, grid_.cov.data());
+      write(&points_, &points_capacity_, grid_.p.data(), point_bytes);
+      if (grid_.isotropic) {  // the kernel never reads it; it only needs a buffer to bind
+        reserve(&covariances_, &covariances_capacity_, 64, CL_MEM_READ_ONLY);
+      } else {
+        write(&covariances_, &covariances_capacity_, grid_.cov.data(), cov_bytes);
       }
-      q.enqueueWriteBuffer(scans_, CL_FALSE, 0, scan_bytes, grid_.scan.data());
-      q.enqueueWriteBuffer(cell_keys_, CL_FALSE, 0, grid_.cell_keys.size() * sizeof(cl_ulong),
-                           grid_.cell_keys.data());
-      q.enqueueWriteBuffer(cell_start_, CL_FALSE, 0, grid_.cell_start.size() * sizeof(cl_uint),
-                           grid_.cell_start.data());
-      q.enqueueWriteBuffer(point_cell_, CL_FALSE, 0, grid_.point_cell.size() * sizeof(cl_uint),
-                           grid_.point_cell.data());
-      uploaded_list_ = nullptr;  // the point buffers now hold cell order
+      write(&scans_, &scans_capacity_, grid_.scan.data(), scan_bytes);
+      write(&cell_keys_, &cell_keys_capacity_, grid_.cell_keys.data(),
+            grid_.cell_keys.size() * sizeof(cl_ulong));
+      write(&cell_start_, &cell_start_capacity_, grid_.cell_start.data(),
+            grid_.cell_start.size() * sizeof(cl_uint));
+      write(&point_cell_, &point_cell_capacity_, grid_.point_cell.data(),
+            grid_.point_cell.size() * sizeof(cl_uint));
       const std::size_t groups = (cloud.size() + wg_ - 1) / wg_;
       reserve(&partial_sums_, &partial_sums_capacity_, groups * sizeof(double), CL_MEM_WRITE_ONLY);
       reserve(&partial_self_, &partial_self_capacity_, groups * sizeof(double), CL_MEM_WRITE_ONLY);
       reserve(&partial_counts_, &partial_counts_capacity_, 2 * groups * sizeof(cl_uint),
               CL_MEM_WRITE_ONLY);
       cl::Kernel& k = grid_kernel_;
-      k.setArg(0, points_);
-      k.setArg(1, covariances_);
-      k.setArg(2, scans_);
-      k.setArg(3, cell_keys_);
-      k.setArg(4, cell_start_);
-      k.setArg(5, point_cell_);
-      k.setArg(6, n_points);
-      k.setArg(7, n_cells);
-      k.setArg(8, params.radius * params.radius);
-      k.setArg(9, 2 * params.sigma * params.sigma);
-      k.setArg(10, static_cast<cl_uint>(params.min_scan_gap));
-      k.setArg(11, static_cast<cl_int>(grid_.isotropic));
-      k.setArg(12, partial_sums_);
-      k.setArg(13, partial_counts_);
-      k.setArg(14, partial_self_);
+      set_args(k, points_, covariances_, scans_, cell_keys_, cell_start_, point_cell_, n_points,
+               n_cells, params.radius * params.radius, 2 * params.sigma * params.sigma,
+               static_cast<cl_uint>(params.min_scan_gap), static_cast<cl_int>(grid_.isotropic),
+               partial_sums_, partial_counts_, partial_self_);
+      auto& q = rt_->queue;
       q.enqueueNDRangeKernel(k, cl::NullRange, cl::NDRange(groups * wg_), cl::NDRange(wg_));
       host_sums_.resize(2 * groups);
       host_counts_.resize(2 * groups);
@@ -297,27 +284,15 @@ class OpenClBackend final : public CostBackend {
       if (n_pairs > 0) {
         const std::size_t groups = group_count(n_pairs);
         ensure_partials(groups);
-        pair_kernel_.setArg(0, points_);
-        pair_kernel_.setArg(1, covariances_);
-        pair_kernel_.setArg(2, scans_);
-        pair_kernel_.setArg(3, first_);
-        pair_kernel_.setArg(4, second_);
-        pair_kernel_.setArg(5, n_pairs);
-        pair_kernel_.setArg(6, params.radius * params.radius);
-        pair_kernel_.setArg(7, s2);
-        pair_kernel_.setArg(8, static_cast<cl_uint>(params.min_scan_gap));
-        pair_kernel_.setArg(9, partial_sums_);
-        pair_kernel_.setArg(10, partial_counts_);
+        set_args(pair_kernel_, points_, covariances_, scans_, first_, second_, n_pairs,
+                 params.radius * params.radius, s2, static_cast<cl_uint>(params.min_scan_gap),
+                 partial_sums_, partial_counts_);
         run(pair_kernel_, groups, &sums.pair_sum, &sums.pairs);
       }
       if (params.min_scan_gap > 0) return sums;  // no self terms
       const std::size_t groups = group_count(n_points);
       ensure_partials(groups);
-      self_kernel_.setArg(0, covariances_);
-      self_kernel_.setArg(1, n_points);
-      self_kernel_.setArg(2, s2);
-      self_kernel_.setArg(3, partial_sums_);
-      self_kernel_.setArg(4, partial_counts_);
+      set_args(self_kernel_, covariances_, n_points, s2, partial_sums_, partial_counts_);
       std::uint64_t points = 0;
       run(self_kernel_, groups, &sums.self_sum, &points);
     } catch (const cl::Error& e) {
@@ -340,16 +315,18 @@ class OpenClBackend final : public CostBackend {
     return true;
   }
 
+  // Grows a read-only buffer as needed and queues the copy of `bytes` from `data` into it.
+  void write(cl::Buffer* buffer, std::size_t* capacity, const void* data, std::size_t bytes) {
+    reserve(buffer, capacity, bytes, CL_MEM_READ_ONLY);
+    rt_->queue.enqueueWriteBuffer(*buffer, CL_FALSE, 0, bytes, data);
+  }
+
   void upload(const WorldCloud& cloud, const PairList& candidates) {
     const std::size_t point_bytes = cloud.size() * 3 * sizeof(double);
     const std::size_t cov_bytes = cloud.size() * 6 * sizeof(double);
-    reserve(&points_, &points_capacity_, point_bytes, CL_MEM_READ_ONLY);
-    reserve(&covariances_, &covariances_capacity_, cov_bytes, CL_MEM_READ_ONLY);
-    rt_->queue.enqueueWriteBuffer(points_, CL_FALSE, 0, point_bytes, cloud.p_G.front().data());
-    rt_->queue.enqueueWriteBuffer(covariances_, CL_FALSE, 0, cov_bytes, cloud.cov.front().data());
-    const std::size_t scan_bytes = cloud.size() * sizeof(cl_uint);
-    reserve(&scans_, &scans_capacity_, scan_bytes, CL_MEM_READ_ONLY);
-    rt_->queue.enqueueWriteBuffer(scans_, CL_FALSE, 0, scan_bytes, cloud.scan.data());
+    write(&points_, &points_capacity_, cloud.p_G.front().data(), point_bytes);
+    write(&covariances_, &covariances_capacity_, cloud.cov.front().data(), cov_bytes);
+    write(&scans_, &scans_capacity_, cloud.scan.data(), cloud.size() * sizeof(cl_uint));
     // Pair lists change only when the neighbour search runs again.
     const std::size_t pair_bytes = candidates.size() * sizeof(cl_uint);
     bool grown = reserve(&first_, &first_capacity_, pair_bytes, CL_MEM_READ_ONLY);
