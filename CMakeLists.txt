@@ -47,6 +47,7 @@ add_library(rqecal
   host/cpu_backend.cpp
   host/cost.cpp
   host/calibrate.cpp
+  host/sweep.cpp
   host/opencl/opencl_backend.cpp
   host/sim/simulate.cpp
   ${RQECAL_EMBEDDED})
@@ -60,7 +61,7 @@ target_link_libraries(rqecal
   PRIVATE OpenCL::OpenCL ${RQECAL_NLOPT} flann::flann_cpp Threads::Threads)
 target_compile_options(rqecal PRIVATE -Wall -Wextra -Wpedantic)
 
-add_executable(rqecal_cli host/cli/main.cpp host/cli/commands.cpp)
+add_executable(rqecal_cli host/cli/main.cpp host/cli/commands.cpp host/cli/plot.cpp)
 set_target_properties(rqecal_cli PROPERTIES OUTPUT_NAME rqecal)
 target_include_directories(rqecal_cli PRIVATE ${CMAKE_CURRENT_SOURCE_DIR}/host)
 target_link_libraries(rqecal_cli PRIVATE rqecal CLI11::CLI11 nlohmann_json::nlohmann_json)

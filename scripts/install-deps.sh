@@ -6,6 +6,7 @@ packages=(
   pocl-opencl-icd ocl-icd-opencl-dev opencl-headers opencl-clhpp-headers clinfo
   libeigen3-dev libnlopt-cxx-dev libflann-dev liblz4-dev
   libgtest-dev libbenchmark-dev libcli11-dev nlohmann-json3-dev
+  gnuplot-nox
 )
 missing=()
 for p in "${packages[@]}"; do

@@ -100,6 +100,27 @@ TEST(Cli, BadInputFailsWithFileLineAndNoOutput) {
   }
 }
 
+TEST(Cli, SweepWritesCsvAndPng) {
+  const std::string dir = ::testing::TempDir() + "/rqecal_cli_sweep";
+  CliRun r = run("simulate --env room --seed 2 --duration 1 --beam-deg 2 --out " + dir);
+  ASSERT_EQ(r.code, 0) << r.output;
+  r = run("sweep --poses " + dir + "/poses.txt --scans " + dir + "/scans.txt --calib " +
+          "0.1,-0.05,0.2,2,-3,5,1 --radius 0.15 --steps 5 --params x,yaw,scale --out " + dir);
+  ASSERT_EQ(r.code, 0) << r.output;
+  std::ifstream csv(dir + "/sweep.csv");
+  std::string line;
+  int rows = 0;
+  std::getline(csv, line);
+  EXPECT_EQ(line, "parameter,offset,offset_display,unit,cost,pairs");
+  while (std::getline(csv, line)) ++rows;
+  EXPECT_EQ(rows, 15);  // 3 parameters x 5 steps
+  std::ifstream png(dir + "/sweep.png", std::ios::binary);
+  char magic[8] = {};
+  png.read(magic, 8);
+  EXPECT_EQ(std::string(magic, 8), std::string("\x89PNG\r\n\x1a\n", 8));
+  EXPECT_NE(r.output.find("yaw         minimum at"), std::string::npos) << r.output;
+}
+
 TEST(Cli, UnknownOptionsAndNamesAreRejected) {
   const std::string poses = temp("p2.txt", kPoses), scans = temp("s2.txt", kScans);
   const std::string base = "calibrate --quiet --backend cpu --poses " + poses + " --scans " +

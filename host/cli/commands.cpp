@@ -14,6 +14,8 @@
 #include "rqecal/error.hpp"
 #include "rqecal/io.hpp"
 #include "rqecal/simulate.hpp"
+#include "rqecal/sweep.hpp"
+#include "cli/plot.hpp"
 
 namespace rqecal::cli {
 namespace {
@@ -336,6 +338,96 @@ void add_calibrate_command(CLI::App& app) {
         r.final_evaluation.scans_used, r.final_evaluation.scans_dropped,
         cost.backend().name().c_str(), cost.backend().device().c_str());
     if (!a->out.empty()) std::printf("wrote %s\n", a->out.c_str());
+  });
+}
+
+void add_sweep_command(CLI::App& app) {
+  auto* cmd = app.add_subcommand(
+      "sweep", "The cost along each parameter with the others held: CSV and a PNG plot");
+  auto flags = std::make_shared<CostFlags>();
+  flags->add(cmd);
+  struct Args {
+    std::string calib, out, only;
+    double time_offset = 0, rotation_deg = 5;
+    SweepOptions options;
+  };
+  auto a = std::make_shared<Args>();
+  cmd->add_option("--calib", a->calib,
+                  "Centre of the sweep x,y,z,roll,pitch,yaw,scale (m, deg), e.g. the truth")
+      ->required();
+  cmd->add_option("--time-offset", a->time_offset, "Time offset at the centre, s")
+      ->capture_default_str();
+  cmd->add_option("--out", a->out, "Output folder: sweep.csv and sweep.png")->required();
+  cmd->add_option("--steps", a->options.steps, "Samples per parameter")->capture_default_str();
+  cmd->add_option("--span-translation", a->options.translation, "Half-width for x, y, z, m")
+      ->capture_default_str();
+  cmd->add_option("--span-rotation-deg", a->rotation_deg, "Half-width for the angles, deg")
+      ->capture_default_str();
+  cmd->add_option("--span-scale", a->options.scale, "Half-width for the scale, relative")
+      ->capture_default_str();
+  cmd->add_option("--params", a->only,
+                  "Only these, comma-separated (default: x,y,z,roll,pitch,yaw,scale)");
+  cmd->callback([=] {
+    Calibration centre = parse_calibration("--calib", a->calib, false);
+    centre.time_offset = a->time_offset;
+    SweepOptions options = a->options;
+    options.rotation = deg2rad(a->rotation_deg);
+    if (!a->only.empty()) {
+      options.params.fill(false);
+      for (const std::string& name : split_list(a->only)) {
+        const int p = param_index(name);
+        if (p < 0) throw Error("--params: unknown parameter '" + name + "'");
+        options.params[p] = true;
+      }
+    }
+    std::string why;
+    if (!options.IsValid(&why)) throw Error(why);
+    require_gnuplot();
+    std::error_code ec;
+    std::filesystem::create_directories(a->out, ec);
+    if (ec) throw Error(a->out + ": cannot create the output folder: " + ec.message());
+    const CostOptions cost_options = flags->cost_options();
+    const Trajectory trajectory = load_tum_poses(flags->poses);
+    const LidarLog log = load_scans(flags->scans);
+    CostFunction cost(log, trajectory, cost_options, flags->make());
+    const auto samples = sweep(cost, centre, options);
+
+    // offset in display units: mm, degrees, percent, milliseconds
+    auto display = [](int p, double offset) {
+      return p <= kZ ? 1000 * offset : p <= kYaw ? rad2deg(offset) : p == kScale ? 100 * offset
+                                                                                : 1000 * offset;
+    };
+    static const char* kUnits[] = {"mm", "mm", "mm", "deg", "deg", "deg", "%", "ms"};
+    std::string csv = "parameter,offset,offset_display,unit,cost,pairs\n";
+    char line[256];
+    for (const SweepSample& s : samples) {
+      std::snprintf(line, sizeof line, "%s,%.17g,%.9g,%s,%.17g,%llu\n", param_name(s.param),
+                    s.offset, display(s.param, s.offset), kUnits[s.param], s.cost,
+                    static_cast<unsigned long long>(s.pairs));
+      csv += line;
+    }
+    const std::string csv_path = a->out + "/sweep.csv", png_path = a->out + "/sweep.png";
+    write_text_file(csv_path, csv);
+    std::vector<std::string> swept;
+    for (int p = 0; p < kNumParams; ++p) {
+      if (options.params[p]) swept.push_back(param_name(p));
+    }
+    char title[160];
+    std::snprintf(title, sizeof title, "rqecal sweep: %s cost, sigma %.3g m, r %.3g m",
+                  cost_kind_name(cost_options.kind), cost_options.sigma, cost.radius());
+    plot_sweep(csv_path, png_path, title, swept);
+    // Where each parameter's sweep is lowest, relative to the centre.
+    for (int p = 0; p < kNumParams; ++p) {
+      const SweepSample* best = nullptr;
+      for (const SweepSample& s : samples) {
+        if (s.param == p && (!best || s.cost < best->cost)) best = &s;
+      }
+      if (best) {
+        std::printf("%-11s minimum at %+9.3f %s\n", param_name(p), display(p, best->offset),
+                    kUnits[p]);
+      }
+    }
+    std::printf("wrote %s and %s\n", csv_path.c_str(), png_path.c_str());
   });
 }
 

@@ -8,5 +8,6 @@ void add_cost_command(CLI::App& app);
 void add_calibrate_command(CLI::App& app);
 void add_devices_command(CLI::App& app);
 void add_simulate_command(CLI::App& app);
+void add_sweep_command(CLI::App& app);
 
 }  // namespace rqecal::cli

@@ -16,6 +16,7 @@ int main(int argc, char** argv) {
   rqecal::cli::add_cost_command(app);
   rqecal::cli::add_calibrate_command(app);
   rqecal::cli::add_simulate_command(app);
+  rqecal::cli::add_sweep_command(app);
   rqecal::cli::add_devices_command(app);
   try {
     app.parse(argc, argv);
