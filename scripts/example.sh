@@ -3,7 +3,7 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 ./scripts/install-deps.sh
-cmake -S . -B build -DCMAKE_BUILD_TYPE=Release -DRQECAL_BUILD_TESTS=OFF -DRQECAL_BUILD_BENCH=OFF > /dev/null
+cmake -S . -B build -DCMAKE_BUILD_TYPE=Release > /dev/null
 cmake --build build -j "$(nproc)" --target rqecal_cli
 ex=examples/room
 build/rqecal calibrate --poses $ex/poses.txt --scans $ex/scans.txt \
