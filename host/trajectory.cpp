@@ -1,6 +1,13 @@
 #include "rqecal/trajectory.hpp"
 
+#include "rqecal/geometry.hpp"
+
 #include <algorithm>
+#include <cmath>
+
+#include <Eigen/Dense>
+
+#include "rqecal/error.hpp"
 
 namespace rqecal {
 
@@ -23,6 +30,41 @@ bool Trajectory::interpolate(double t, Eigen::Quaterniond* q_G_C, Eigen::Vector3
   *t_G_C = (1 - alpha) * p0.t_G_C + alpha * p1.t_G_C;
   *q_G_C = p0.q_G_C.slerp(alpha, p1.q_G_C);  // Eigen's slerp takes the shorter arc
   return true;
+}
+
+Trajectory smooth_trajectory(const Trajectory& trajectory, double window_sigma) {
+  if (!(window_sigma > 0) || !std::isfinite(window_sigma)) {
+    throw Error("pose smoothing window must be positive, got " + std::to_string(window_sigma));
+  }
+  const std::vector<Pose>& in = trajectory.poses();
+  std::vector<Pose> out = in;
+  const double reach = 3 * window_sigma;
+  std::size_t lo = 0, hi = 0;  // window [lo, hi) slides with k
+  for (std::size_t k = 0; k < in.size(); ++k) {
+    const double t = in[k].stamp;
+    while (in[lo].stamp < t - reach) ++lo;
+    while (hi < in.size() && in[hi].stamp <= t + reach) ++hi;
+    const Eigen::Matrix3d R_k = in[k].q_G_C.toRotationMatrix();
+    Eigen::Matrix3d normal = Eigen::Matrix3d::Zero();
+    Eigen::Matrix3d rhs_t = Eigen::Matrix3d::Zero(), rhs_r = Eigen::Matrix3d::Zero();
+    for (std::size_t j = lo; j < hi; ++j) {
+      const double tau = (in[j].stamp - t) / window_sigma;  // scaled for conditioning
+      const double w = std::exp(-0.5 * tau * tau);
+      const Eigen::Vector3d basis(1, tau, tau * tau);
+      normal += w * basis * basis.transpose();
+      const Eigen::AngleAxisd dR(R_k.transpose() * in[j].q_G_C.toRotationMatrix());
+      rhs_t += w * basis * in[j].t_G_C.transpose();
+      rhs_r += w * basis * (dR.angle() * dR.axis()).transpose();
+    }
+    // With fewer than three poses in the window the fit is underdetermined: keep the pose.
+    if (hi - lo < 3) continue;
+    const Eigen::LDLT<Eigen::Matrix3d> solver(normal);
+    const Eigen::Vector3d t_fit = solver.solve(rhs_t).row(0).transpose();
+    const Eigen::Vector3d r_fit = solver.solve(rhs_r).row(0).transpose();
+    out[k].t_G_C = t_fit;
+    out[k].q_G_C = Eigen::Quaterniond(R_k * exp_so3(r_fit)).normalized();
+  }
+  return Trajectory(std::move(out));
 }
 
 }  // namespace rqecal

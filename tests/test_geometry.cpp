@@ -4,6 +4,7 @@
 #include <random>
 
 #include "rqecal/calibration.hpp"
+#include "rqecal/error.hpp"
 #include "rqecal/geometry.hpp"
 #include "rqecal/trajectory.hpp"
 
@@ -136,4 +137,51 @@ TEST(Interpolation, SlerpTakesTheShorterArc) {
   Eigen::Vector3d t;
   ASSERT_TRUE(trajectory.interpolate(0.5, &q, &t));
   EXPECT_NEAR(std::abs(rad2deg(rpy_from_rotation(q.toRotationMatrix())[2])), 180, 1e-9);
+}
+
+TEST(Smoothing, KeepsQuadraticMotionAndConstantRateRotation) {
+  std::vector<Pose> poses;
+  const Eigen::Vector3d axis = Eigen::Vector3d(1, -2, 0.5).normalized();
+  for (int k = 0; k < 400; ++k) {
+    Pose p;
+    p.stamp = 0.005 * k;
+    const double t = p.stamp;
+    p.t_G_C = {1 + 2 * t - 0.5 * t * t, -t + 3 * t * t, 0.2 * t};
+    p.q_G_C = Eigen::Quaterniond(Eigen::AngleAxisd(0.7 * t, axis));
+    poses.push_back(p);
+  }
+  const Trajectory smooth = smooth_trajectory(Trajectory(poses), 0.05);
+  for (std::size_t k = 0; k < poses.size(); ++k) {
+    EXPECT_LT((smooth.poses()[k].t_G_C - poses[k].t_G_C).norm(), 1e-9) << k;
+    EXPECT_LT(smooth.poses()[k].q_G_C.angularDistance(poses[k].q_G_C), 1e-9) << k;
+  }
+}
+
+TEST(Smoothing, ReducesWhiteNoise) {
+  std::mt19937 rng(1);
+  std::normal_distribution<double> noise(0, 0.05);
+  std::vector<Pose> truth, noisy;
+  for (int k = 0; k < 2000; ++k) {
+    Pose p;
+    p.stamp = 0.005 * k;
+    p.t_G_C = {std::sin(p.stamp), std::cos(0.5 * p.stamp), 0.1 * p.stamp};
+    p.q_G_C = Eigen::Quaterniond(rotation_from_rpy(0.2 * std::sin(p.stamp), 0.1, 0.3 * p.stamp));
+    truth.push_back(p);
+    p.t_G_C += Eigen::Vector3d(noise(rng), noise(rng), noise(rng));
+    p.q_G_C = Eigen::Quaterniond(exp_so3(0.35 * Eigen::Vector3d(noise(rng), noise(rng), noise(rng))) *
+                                 p.q_G_C.toRotationMatrix());
+    noisy.push_back(p);
+  }
+  const Trajectory smooth = smooth_trajectory(Trajectory(noisy), 0.2);
+  double raw_t = 0, smooth_t = 0, raw_r = 0, smooth_r = 0;
+  for (std::size_t k = 200; k < 1800; ++k) {  // away from the ends
+    raw_t += (noisy[k].t_G_C - truth[k].t_G_C).squaredNorm();
+    smooth_t += (smooth.poses()[k].t_G_C - truth[k].t_G_C).squaredNorm();
+    raw_r += std::pow(noisy[k].q_G_C.angularDistance(truth[k].q_G_C), 2);
+    smooth_r += std::pow(smooth.poses()[k].q_G_C.angularDistance(truth[k].q_G_C), 2);
+  }
+  // About 10x lower RMS error: the window holds ~200 poses, a quadratic fit keeps ~1/10th.
+  EXPECT_LT(std::sqrt(smooth_t / raw_t), 0.2);
+  EXPECT_LT(std::sqrt(smooth_r / raw_r), 0.2);
+  EXPECT_THROW(smooth_trajectory(Trajectory(noisy), 0), rqecal::Error);
 }

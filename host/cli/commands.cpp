@@ -80,6 +80,7 @@ struct CostFlags {
   std::string poses, scans, backend = "opencl", device, neighbours = "grid", cost = "paper";
   CostOptions options;
   double pose_sigma_rot_deg = 0;
+  double smooth_poses = 0;
 
   void add(CLI::App* cmd) {
     cmd->add_option("--poses", poses, "Egomotion poses, TUM text: t tx ty tz qx qy qz qw")
@@ -107,6 +108,10 @@ struct CostFlags {
     cmd->add_option("--pose-sigma-rot-deg", pose_sigma_rot_deg,
                     "Pose rotation standard deviation, degrees")
         ->capture_default_str();
+    cmd->add_option("--smooth-poses", smooth_poses,
+                    "Smooth the poses first: local quadratic fit in a Gaussian window of this "
+                    "std deviation, s (0: off). For white high-rate pose noise only")
+        ->capture_default_str();
     cmd->add_option("--backend", backend, "Cost backend")
         ->check(CLI::IsMember({"cpu", "opencl"}))
         ->capture_default_str();
@@ -128,6 +133,12 @@ struct CostFlags {
     std::string why;
     if (!o.IsValid(&why)) throw Error(why);
     return o;
+  }
+
+  Trajectory load_poses() const {
+    Trajectory trajectory = load_tum_poses(poses);
+    if (smooth_poses < 0) throw Error("--smooth-poses must not be negative");
+    return smooth_poses > 0 ? smooth_trajectory(trajectory, smooth_poses) : trajectory;
   }
 
   std::unique_ptr<CostBackend> make() const {
@@ -168,7 +179,7 @@ void add_cost_command(CLI::App& app) {
     c.time_offset = *time_offset;
     if (!std::isfinite(c.time_offset)) throw Error("--time-offset must be finite");
     const CostOptions options = flags->cost_options();
-    const Trajectory trajectory = load_tum_poses(flags->poses);
+    const Trajectory trajectory = flags->load_poses();
     const LidarLog log = load_scans(flags->scans);
     CostFunction cost(log, trajectory, options, flags->make());
     cost.resolve_radius(c);
@@ -273,7 +284,7 @@ void add_calibrate_command(CLI::App& app) {
     if (!options.IsValid(&why)) throw Error(why);
     if (!a->out.empty()) check_writable(a->out);  // fail now, not after the search
     const CostOptions cost_options = flags->cost_options();
-    const Trajectory trajectory = load_tum_poses(flags->poses);
+    const Trajectory trajectory = flags->load_poses();
     const LidarLog log = load_scans(flags->scans);
     CostFunction cost(log, trajectory, cost_options, flags->make());
     const double radius = cost.resolve_radius(options.initial);
@@ -321,6 +332,7 @@ void add_calibrate_command(CLI::App& app) {
                       {"min_scan_gap", cost_options.min_scan_gap},
                       {"pose_sigma_pos", cost_options.pose_sigma_pos},
                       {"pose_sigma_rot_deg", flags->pose_sigma_rot_deg},
+                      {"smooth_poses", flags->smooth_poses},
                       {"neighbour_searches", cost.neighbour_searches()}};
     if (!a->out.empty()) write_text_file(a->out, out.dump(2) + "\n");
 
@@ -387,7 +399,7 @@ void add_sweep_command(CLI::App& app) {
     std::filesystem::create_directories(a->out, ec);
     if (ec) throw Error(a->out + ": cannot create the output folder: " + ec.message());
     const CostOptions cost_options = flags->cost_options();
-    const Trajectory trajectory = load_tum_poses(flags->poses);
+    const Trajectory trajectory = flags->load_poses();
     const LidarLog log = load_scans(flags->scans);
     CostFunction cost(log, trajectory, cost_options, flags->make());
     const auto samples = sweep(cost, centre, options);

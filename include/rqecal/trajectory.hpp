@@ -31,4 +31,11 @@ class Trajectory {
   std::vector<Pose> poses_;
 };
 
+// Pose preprocessing for noisy high-rate egomotion (white noise at 200 Hz, say): every pose is
+// replaced by a local quadratic fit, weighted by a Gaussian window of std deviation
+// `window_sigma` seconds (cut at 3 sigma), to the positions and to the rotation vectors
+// log(R_k^T R_j) of its neighbours. Quadratic motion and constant-rate rotation about a fixed
+// axis pass unchanged. Correlated noise and drift are not removed: use it knowingly.
+Trajectory smooth_trajectory(const Trajectory& trajectory, double window_sigma);
+
 }  // namespace rqecal
