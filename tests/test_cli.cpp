@@ -15,8 +15,8 @@ struct CliRun {
   std::string output;  // stdout and stderr
 };
 
-CliRun run(const std::string& args) {
-  const std::string command = std::string(RQECAL_CLI) + " " + args + " 2>&1";
+CliRun run_with_env(const std::string& env, const std::string& args) {
+  const std::string command = env + " " + std::string(RQECAL_CLI) + " " + args + " 2>&1";
   CliRun r;
   FILE* pipe = popen(command.c_str(), "r");
   if (!pipe) return r;
@@ -27,6 +27,8 @@ CliRun run(const std::string& args) {
   r.code = WIFEXITED(status) ? WEXITSTATUS(status) : 128 + WTERMSIG(status);
   return r;
 }
+
+CliRun run(const std::string& args) { return run_with_env("", args); }
 
 std::string temp(const std::string& name, const std::string& text) {
   const std::string path = ::testing::TempDir() + "/rqecal_cli_" + name;
@@ -119,6 +121,24 @@ TEST(Cli, SweepWritesCsvAndPng) {
   png.read(magic, 8);
   EXPECT_EQ(std::string(magic, 8), std::string("\x89PNG\r\n\x1a\n", 8));
   EXPECT_NE(r.output.find("yaw         minimum at"), std::string::npos) << r.output;
+}
+
+// The same bits whatever the number of PoCL threads, and on every run.
+TEST(Cli, CostIsBitReproducibleAcrossThreadCounts) {
+  const std::string ex = std::string(RQECAL_EXAMPLES) + "/room";
+  const std::string args = "cost --poses " + ex + "/poses.txt --scans " + ex +
+                           "/scans.txt --calib 0.12,-0.03,0.22,3,-2,6,1 --radius 0.15 --json";
+  auto cost_line = [](const std::string& out) {
+    const auto at = out.find("\"cost\"");
+    return at == std::string::npos ? std::string("missing") : out.substr(at, out.find('\n', at) - at);
+  };
+  const CliRun one = run_with_env("POCL_MAX_PTHREAD_COUNT=1", args);
+  const CliRun two = run_with_env("POCL_MAX_PTHREAD_COUNT=2", args);
+  const CliRun again = run_with_env("POCL_MAX_PTHREAD_COUNT=2", args);
+  ASSERT_EQ(one.code, 0) << one.output;
+  EXPECT_EQ(cost_line(one.output), cost_line(two.output));
+  EXPECT_EQ(cost_line(two.output), cost_line(again.output));
+  EXPECT_NE(cost_line(one.output), "missing");
 }
 
 TEST(Cli, UnknownOptionsAndNamesAreRejected) {
