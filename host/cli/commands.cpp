@@ -254,7 +254,8 @@ void add_calibrate_command(CLI::App& app) {
                   "Further search rounds from the best point, each with half the step")
       ->capture_default_str();
   cmd->add_option("--skin", a->skin,
-                  "Neighbour-list skin, m: pairs are searched within radius + skin and reused "
+                  "FLANN pair list only (--neighbours flann or --backend cpu): skin, m; pairs are "
+                  "searched within radius + skin and reused "
                   "while no point moved more than skin/2 (default: radius / 2; 0: search every "
                   "evaluation)");
   cmd->add_flag("--quiet", a->quiet, "No progress on stderr");
