@@ -209,3 +209,39 @@ CalibrationReport calibrate(CostFunction& cost, const CalibrateOptions& options)
 }
 
 }  // namespace rqecal
+
+namespace rqecal {
+
+CalibrationReport calibrate_coarse_to_fine(
+    const LidarLog& log, const Trajectory& trajectory, const CostOptions& cost_options,
+    const std::vector<KernelStage>& stages, const CalibrateOptions& options,
+    const std::function<std::unique_ptr<CostBackend>()>& make_backend) {
+  if (stages.empty()) throw Error("a kernel schedule needs at least one stage");
+  CalibrateOptions stage_options = options;
+  CalibrationReport total;
+  for (std::size_t s = 0; s < stages.size(); ++s) {
+    CostOptions o = cost_options;
+    o.sigma = stages[s].sigma;
+    o.radius = stages[s].radius;
+    CostFunction cost(log, trajectory, o, make_backend());
+    const CalibrationReport r = calibrate(cost, stage_options);
+    total.evaluations += r.evaluations;
+    total.rounds += r.rounds;
+    total.seconds += r.seconds;
+    total.seconds_in_cost += r.seconds_in_cost;
+    if (s + 1 == stages.size()) {
+      const CostEvaluation at_initial = cost.evaluate(options.initial);
+      total.initial = options.initial;
+      total.initial_cost = at_initial.cost;
+      total.result = r.result;
+      total.final_cost = r.final_cost;
+      total.final_evaluation = r.final_evaluation;
+      total.termination = r.termination;
+      total.converged = r.converged;
+    }
+    stage_options.initial = r.result;
+  }
+  return total;
+}
+
+}  // namespace rqecal

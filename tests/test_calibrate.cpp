@@ -95,6 +95,28 @@ TEST(Calibrate, MeanCostSearchEndsNearerTheTruth) {
   EXPECT_LT(o.rotation_error_deg, 3.2);
 }
 
+TEST(Calibrate, CoarseToFineAddsUpItsStages) {
+  SimOptions sim;
+  sim.duration = 3;
+  sim.beam_step = deg2rad(2);
+  const SimLog log = simulate(sim);
+  const LidarLog scans = log.lidar_log();
+  const Trajectory poses = log.trajectory();
+  CalibrateOptions options;
+  options.initial = start_from(log.truth);
+  options.max_evaluations = 60;
+  options.restarts = 0;
+  const CostOptions cost_options;
+  const auto backend = [] { return make_opencl_backend(); };
+  const CalibrationReport r = calibrate_coarse_to_fine(
+      scans, poses, cost_options, {{0.2, 0.6}, {0.05, 0.15}}, options, backend);
+  EXPECT_GT(r.evaluations, 60);  // both stages ran
+  EXPECT_LE(r.evaluations, 120);
+  EXPECT_LT(r.final_cost, r.initial_cost);
+  EXPECT_EQ(r.final_evaluation.radius, 0.15);
+  EXPECT_THROW(calibrate_coarse_to_fine(scans, poses, cost_options, {}, options, backend), Error);
+}
+
 TEST(Calibrate, InvalidOptionsAreReported) {
   SimOptions sim;
   sim.duration = 1;

@@ -216,7 +216,7 @@ void add_calibrate_command(CLI::App& app) {
   auto flags = std::make_shared<CostFlags>();
   flags->add(cmd);
   struct Args {
-    std::string init, estimate, fix, out;
+    std::string init, estimate, fix, out, schedule;
     CalibrateOptions options;
     double max_rotation_deg = 20, step_rotation_deg = 2, time_offset = 0, skin = -1;
     bool quiet = false;
@@ -258,6 +258,9 @@ void add_calibrate_command(CLI::App& app) {
                   "searched within radius + skin and reused "
                   "while no point moved more than skin/2 (default: radius / 2; 0: search every "
                   "evaluation)");
+  cmd->add_option("--schedule", a->schedule,
+                  "Coarse kernels searched first, each from the previous result: "
+                  "sigma:radius,... in m, e.g. 0.2:0.6,0.1:0.3 (then --sigma/--radius)");
   cmd->add_flag("--quiet", a->quiet, "No progress on stderr");
   cmd->callback([=] {
     CalibrateOptions options = a->options;
@@ -287,6 +290,26 @@ void add_calibrate_command(CLI::App& app) {
     const CostOptions cost_options = flags->cost_options();
     const Trajectory trajectory = flags->load_poses();
     const LidarLog log = load_scans(flags->scans);
+    std::vector<KernelStage> stages;
+    for (const std::string& item :
+         a->schedule.empty() ? std::vector<std::string>{} : split_list(a->schedule)) {
+      KernelStage stage;
+      char tail = 0;
+      if (std::sscanf(item.c_str(), "%lf:%lf%c", &stage.sigma, &stage.radius, &tail) != 2 ||
+          !(stage.sigma > 0) || !(stage.radius > 0)) {
+        throw Error("--schedule: expected sigma:radius with positive numbers (m), got '" + item +
+                    "'");
+      }
+      stages.push_back(stage);
+    }
+    // The coarse stages only move the start of the final search.
+    CalibrationReport coarse;
+    CalibrateOptions final_options = options;
+    if (!stages.empty()) {
+      coarse = calibrate_coarse_to_fine(log, trajectory, cost_options, stages, options,
+                                        [&] { return flags->make(); });
+      final_options.initial = coarse.result;
+    }
     CostFunction cost(log, trajectory, cost_options, flags->make());
     const double radius = cost.resolve_radius(options.initial);
     cost.set_skin(a->skin >= 0 ? a->skin : 0.5 * radius);
@@ -298,7 +321,17 @@ void add_calibrate_command(CLI::App& app) {
         }
       };
     }
-    const CalibrationReport r = calibrate(cost, options);
+    CalibrationReport r = calibrate(cost, final_options);
+    if (!stages.empty()) {  // report the whole schedule from the user's initial guess
+      r.initial = options.initial;
+      r.initial_cost = cost.evaluate(options.initial).cost;
+      r.evaluations += coarse.evaluations;
+      r.rounds += coarse.rounds;
+      r.seconds += coarse.seconds;
+      r.seconds_in_cost += coarse.seconds_in_cost;
+    }
+    json schedule = json::array();
+    for (const KernelStage& stage : stages) schedule.push_back({stage.sigma, stage.radius});
 
     std::vector<std::string> fixed;
     for (int p = 0; p < kNumParams; ++p) {
@@ -334,6 +367,7 @@ void add_calibrate_command(CLI::App& app) {
                       {"pose_sigma_pos", cost_options.pose_sigma_pos},
                       {"pose_sigma_rot_deg", flags->pose_sigma_rot_deg},
                       {"smooth_poses", flags->smooth_poses},
+                      {"schedule", schedule},
                       {"neighbour_searches", cost.neighbour_searches()}};
     if (!a->out.empty()) write_text_file(a->out, out.dump(2) + "\n");
 

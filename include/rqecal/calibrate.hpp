@@ -3,7 +3,9 @@
 // parameters, restarted from its best point until a round no longer improves.
 #include <array>
 #include <functional>
+#include <memory>
 #include <string>
+#include <vector>
 
 #include "rqecal/calibration.hpp"
 #include "rqecal/cost.hpp"
@@ -59,5 +61,20 @@ struct CalibrationReport {
 
 // Throws rqecal::Error on invalid options or when NLopt fails.
 CalibrationReport calibrate(CostFunction& cost, const CalibrateOptions& options);
+
+// One stage of a coarse-to-fine kernel schedule: a wide kernel first smooths away the local
+// minima of the fine one.
+struct KernelStage {
+  double sigma = 0;   // m
+  double radius = 0;  // m, 0: derived from sigma as in CostOptions
+};
+
+// A search per stage, each from the previous stage's result; `cost_options` gives everything
+// but sigma and radius. The report's costs are those of the last stage (its initial_cost is the
+// last stage's cost at options.initial); evaluations and times add up over the stages.
+CalibrationReport calibrate_coarse_to_fine(
+    const LidarLog& log, const Trajectory& trajectory, const CostOptions& cost_options,
+    const std::vector<KernelStage>& stages, const CalibrateOptions& options,
+    const std::function<std::unique_ptr<CostBackend>()>& make_backend);
 
 }  // namespace rqecal
