@@ -133,18 +133,23 @@ CalibrationReport calibrate(CostFunction& cost, const CalibrateOptions& options)
                           options.step_translation, options.step_rotation,
                           options.step_rotation,    options.step_rotation,
                           options.step_scale * options.initial.scale, options.step_time_offset};
+  const auto box_centre = options.box_centre.value_or(options.initial).to_array();
   const double bounds[] = {options.max_translation, options.max_translation,
                            options.max_translation, options.max_rotation,
                            options.max_rotation,    options.max_rotation,
-                           options.max_scale_change * options.initial.scale,
+                           options.max_scale_change * box_centre[kScale],
                            options.max_time_offset};
   std::vector<double> lower, upper;
   for (int p = 0; p < kNumParams; ++p) {
     search.step[p] = steps[p];
     if (!options.free[p]) continue;
     search.free.push_back(p);
-    lower.push_back(-bounds[p] / steps[p]);
-    upper.push_back(bounds[p] / steps[p]);
+    const double centre = box_centre[p] - search.initial[p];
+    lower.push_back((centre - bounds[p]) / steps[p]);
+    upper.push_back((centre + bounds[p]) / steps[p]);
+    if (!(lower.back() <= 0 && 0 <= upper.back())) {
+      throw Error(std::string("the initial ") + param_name(p) + " lies outside the search box");
+    }
   }
   const unsigned n = static_cast<unsigned>(search.free.size());
 
@@ -218,6 +223,7 @@ CalibrationReport calibrate_coarse_to_fine(
     const std::function<std::unique_ptr<CostBackend>()>& make_backend) {
   if (stages.empty()) throw Error("a kernel schedule needs at least one stage");
   CalibrateOptions stage_options = options;
+  stage_options.box_centre = options.box_centre.value_or(options.initial);
   CalibrationReport total;
   for (std::size_t s = 0; s < stages.size(); ++s) {
     CostOptions o = cost_options;

@@ -131,4 +131,9 @@ TEST(Calibrate, InvalidOptionsAreReported) {
   options.free[kX] = true;
   options.max_evaluations = 0;
   EXPECT_THROW(calibrate(cost, options), Error);
+  options.max_evaluations = 10;
+  Calibration far;
+  far.x = 1.0;  // the box around it (+-0.3 m) leaves the initial x = 0 outside
+  options.box_centre = far;
+  EXPECT_THROW(calibrate(cost, options), Error);
 }

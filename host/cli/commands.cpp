@@ -309,6 +309,7 @@ void add_calibrate_command(CLI::App& app) {
       coarse = calibrate_coarse_to_fine(log, trajectory, cost_options, stages, options,
                                         [&] { return flags->make(); });
       final_options.initial = coarse.result;
+      final_options.box_centre = options.initial;
     }
     CostFunction cost(log, trajectory, cost_options, flags->make());
     const double radius = cost.resolve_radius(options.initial);

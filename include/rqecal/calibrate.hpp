@@ -4,6 +4,7 @@
 #include <array>
 #include <functional>
 #include <memory>
+#include <optional>
 #include <string>
 #include <vector>
 
@@ -25,7 +26,9 @@ struct CalibrateOptions {
   Calibration initial;
   // Which parameters the search moves; by default the six of T_C_L.
   std::array<bool, kNumParams> free{true, true, true, true, true, true, false, false};
-  // Half-widths of the search box around the initial value.
+  // The search box is centred here when set (a schedule keeps the user's box), else at initial.
+  std::optional<Calibration> box_centre;
+  // Half-widths of the search box around its centre.
   double max_translation = 0.3;          // m
   double max_rotation = deg2rad(20);     // rad
   double max_scale_change = 0.3;         // relative
@@ -69,8 +72,9 @@ struct KernelStage {
   double radius = 0;  // m, 0: derived from sigma as in CostOptions
 };
 
-// A search per stage, each from the previous stage's result; `cost_options` gives everything
-// but sigma and radius. The report's costs are those of the last stage (its initial_cost is the
+// A search per stage, each from the previous stage's result and inside the box around
+// options.initial (so a coarse stage cannot walk the later ones away); `cost_options` gives
+// everything but sigma and radius. The report's costs are those of the last stage (its initial_cost is the
 // last stage's cost at options.initial); evaluations and times add up over the stages.
 CalibrationReport calibrate_coarse_to_fine(
     const LidarLog& log, const Trajectory& trajectory, const CostOptions& cost_options,
