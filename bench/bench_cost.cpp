@@ -41,8 +41,8 @@ void run(benchmark::State& state, const std::string& backend, bool device_grid, 
   }
   state.counters["points"] = static_cast<double>(e.points);
   state.counters["pairs"] = static_cast<double>(e.pairs);
-  state.counters["pairs_per_s"] =
-      benchmark::Counter(static_cast<double>(e.pairs), benchmark::Counter::kIsIterationInvariantRate);
+  state.counters["pairs_per_s"] = benchmark::Counter(static_cast<double>(e.pairs),
+                                                     benchmark::Counter::kIsIterationInvariantRate);
 }
 
 // A full evaluation: projection, neighbour search, pair sum. The reference backend and the

@@ -2,12 +2,11 @@
 // seven Sim(3) parameters from the simulator's perturbed guess (5 cm, 5 degrees, 10 % scale off),
 // and report mean (std) absolute errors beside the paper's table. Writes <out>.csv (one row per
 // run) and <out>.md.
+#include <CLI/CLI.hpp>
 #include <cmath>
 #include <cstdio>
 #include <map>
 #include <sstream>
-
-#include <CLI/CLI.hpp>
 
 #include "rqecal/calibrate.hpp"
 #include "rqecal/io.hpp"
@@ -25,10 +24,9 @@ const std::map<std::string, std::array<double, 7>> kPaper = {
     {"forest", {4.6, 3.9, 2.9, 0.32, 0.074, 0.35, 0.73}},
     {"triangles", {3.0, 2.9, 4.6, 0.64, 0.10, 0.61, 0.47}}};
 
-
 std::array<double, 7> errors(const Calibration& c, const Calibration& truth) {
-  return {1000 * std::abs(c.x - truth.x),          1000 * std::abs(c.y - truth.y),
-          1000 * std::abs(c.z - truth.z),          rad2deg(std::abs(c.roll - truth.roll)),
+  return {1000 * std::abs(c.x - truth.x),           1000 * std::abs(c.y - truth.y),
+          1000 * std::abs(c.z - truth.z),           rad2deg(std::abs(c.roll - truth.roll)),
           rad2deg(std::abs(c.pitch - truth.pitch)), rad2deg(std::abs(c.yaw - truth.yaw)),
           1000 * std::abs(c.scale - truth.scale)};
 }
@@ -54,10 +52,12 @@ int main(int argc, char** argv) {
   app.add_option("--out", out, "Output prefix (writes <out>.csv and <out>.md)")->required();
   CLI11_PARSE(app, argc, argv);
 
-  std::string csv = "env,seed,x_mm,y_mm,z_mm,roll_deg,pitch_deg,yaw_deg,scale_1e3,evaluations,"
-                    "seconds,final_cost,truth_cost\n";
-  std::string md = "| env | runs | x mm | y mm | z mm | roll ° | pitch ° | yaw ° | scale ×1e-3 | "
-                   "s/run |\n|---|---|---|---|---|---|---|---|---|---|\n";
+  std::string csv =
+      "env,seed,x_mm,y_mm,z_mm,roll_deg,pitch_deg,yaw_deg,scale_1e3,evaluations,"
+      "seconds,final_cost,truth_cost\n";
+  std::string md =
+      "| env | runs | x mm | y mm | z mm | roll ° | pitch ° | yaw ° | scale ×1e-3 | "
+      "s/run |\n|---|---|---|---|---|---|---|---|---|---|\n";
   std::stringstream list(envs);
   std::string env;
   char buf[512];
@@ -89,9 +89,10 @@ int main(int argc, char** argv) {
       const auto e = errors(r.result, log.truth);
       runs.push_back(e);
       env_seconds += r.seconds;
-      std::snprintf(buf, sizeof buf, "%s,%d,%.3f,%.3f,%.3f,%.4f,%.4f,%.4f,%.4f,%d,%.2f,%.10g,%.10g\n",
-                    env.c_str(), seed, e[0], e[1], e[2], e[3], e[4], e[5], e[6], r.evaluations,
-                    r.seconds, r.final_cost, truth_cost);
+      std::snprintf(buf, sizeof buf,
+                    "%s,%d,%.3f,%.3f,%.3f,%.4f,%.4f,%.4f,%.4f,%d,%.2f,%.10g,%.10g\n", env.c_str(),
+                    seed, e[0], e[1], e[2], e[3], e[4], e[5], e[6], r.evaluations, r.seconds,
+                    r.final_cost, truth_cost);
       csv += buf;
       std::fprintf(stderr, "%s", buf);
     }

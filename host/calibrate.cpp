@@ -5,7 +5,6 @@
 #include <cstdio>
 #include <exception>
 #include <limits>
-
 #include <nlopt.hpp>
 
 #include "rqecal/error.hpp"
@@ -19,18 +18,19 @@ bool CalibrateOptions::IsValid(std::string* why) const {
   };
   const auto v = initial.to_array();
   for (int p = 0; p < kNumParams; ++p) {
-    if (!std::isfinite(v[p])) return bad(std::string("initial ") + param_name(p) + " is not finite");
+    if (!std::isfinite(v[p]))
+      return bad(std::string("initial ") + param_name(p) + " is not finite");
   }
   if (!(initial.scale > 0)) return bad("initial scale must be positive");
   int n_free = 0;
   for (bool f : free) n_free += f;
   if (n_free == 0) return bad("no free parameter: everything is fixed");
-  const double positive[] = {max_translation, max_rotation,  max_scale_change, max_time_offset,
-                             step_translation, step_rotation, step_scale,       step_time_offset,
-                             xtol};
-  const char* names[] = {"max_translation",  "max_rotation",  "max_scale_change",
-                         "max_time_offset",  "step_translation", "step_rotation",
-                         "step_scale",       "step_time_offset", "xtol"};
+  const double positive[] = {max_translation, max_rotation,     max_scale_change,
+                             max_time_offset, step_translation, step_rotation,
+                             step_scale,      step_time_offset, xtol};
+  const char* names[] = {"max_translation", "max_rotation",     "max_scale_change",
+                         "max_time_offset", "step_translation", "step_rotation",
+                         "step_scale",      "step_time_offset", "xtol"};
   for (int i = 0; i < 9; ++i) {
     if (!(positive[i] > 0) || !std::isfinite(positive[i])) {
       return bad(std::string(names[i]) + " must be positive");
@@ -56,13 +56,20 @@ namespace {
 
 const char* result_name(nlopt::result r) {
   switch (r) {
-    case nlopt::SUCCESS: return "success";
-    case nlopt::STOPVAL_REACHED: return "stopval reached";
-    case nlopt::FTOL_REACHED: return "ftol reached";
-    case nlopt::XTOL_REACHED: return "xtol reached";
-    case nlopt::MAXEVAL_REACHED: return "maxeval reached";
-    case nlopt::MAXTIME_REACHED: return "maxtime reached";
-    default: return "failure";
+    case nlopt::SUCCESS:
+      return "success";
+    case nlopt::STOPVAL_REACHED:
+      return "stopval reached";
+    case nlopt::FTOL_REACHED:
+      return "ftol reached";
+    case nlopt::XTOL_REACHED:
+      return "xtol reached";
+    case nlopt::MAXEVAL_REACHED:
+      return "maxeval reached";
+    case nlopt::MAXTIME_REACHED:
+      return "maxtime reached";
+    default:
+      return "failure";
   }
 }
 
@@ -129,14 +136,21 @@ CalibrationReport calibrate(CostFunction& cost, const CalibrateOptions& options)
   search.options = &options;
   search.initial = options.initial.to_array();
   search.report = &report;
-  const double steps[] = {options.step_translation, options.step_translation,
-                          options.step_translation, options.step_rotation,
-                          options.step_rotation,    options.step_rotation,
-                          options.step_scale * options.initial.scale, options.step_time_offset};
+  const double steps[] = {options.step_translation,
+                          options.step_translation,
+                          options.step_translation,
+                          options.step_rotation,
+                          options.step_rotation,
+                          options.step_rotation,
+                          options.step_scale * options.initial.scale,
+                          options.step_time_offset};
   const auto box_centre = options.box_centre.value_or(options.initial).to_array();
-  const double bounds[] = {options.max_translation, options.max_translation,
-                           options.max_translation, options.max_rotation,
-                           options.max_rotation,    options.max_rotation,
+  const double bounds[] = {options.max_translation,
+                           options.max_translation,
+                           options.max_translation,
+                           options.max_rotation,
+                           options.max_rotation,
+                           options.max_rotation,
                            options.max_scale_change * box_centre[kScale],
                            options.max_time_offset};
   std::vector<double> lower, upper;
@@ -208,8 +222,7 @@ CalibrationReport calibrate(CostFunction& cost, const CalibrateOptions& options)
   report.final_evaluation = search.best_evaluation;
   report.converged = report.termination == "xtol reached" || report.termination == "ftol reached" ||
                      report.termination == "success" || report.termination == "roundoff limited";
-  report.seconds =
-      std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
+  report.seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
   return report;
 }
 

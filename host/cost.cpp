@@ -1,9 +1,8 @@
 #include "rqecal/cost.hpp"
 
+#include <Eigen/Eigenvalues>
 #include <chrono>
 #include <cmath>
-
-#include <Eigen/Eigenvalues>
 
 #include "rqecal/error.hpp"
 

@@ -23,7 +23,8 @@ double gaussian(const Eigen::Vector3d& d, const SymMat3& A, const SymMat3& B, do
 }
 
 std::uint32_t scan_gap(const WorldCloud& cloud, std::uint32_t i, std::uint32_t j) {
-  return cloud.scan[i] > cloud.scan[j] ? cloud.scan[i] - cloud.scan[j] : cloud.scan[j] - cloud.scan[i];
+  return cloud.scan[i] > cloud.scan[j] ? cloud.scan[i] - cloud.scan[j]
+                                       : cloud.scan[j] - cloud.scan[i];
 }
 
 class CpuBackend final : public CostBackend {

@@ -56,12 +56,12 @@ class LineReader {
     double value = 0;
     const auto [ptr, ec] = std::from_chars(s.data(), s.data() + s.size(), value);
     if (ec == std::errc::result_out_of_range) {
-      fail("field " + std::to_string(index + 1) + " (" + name + "): '" + std::string(fields[index]) +
-           "' is out of range");
+      fail("field " + std::to_string(index + 1) + " (" + name + "): '" +
+           std::string(fields[index]) + "' is out of range");
     }
     if (ec != std::errc() || ptr != s.data() + s.size()) {
-      fail("field " + std::to_string(index + 1) + " (" + name + "): '" +
-           printable(fields[index]) + "' is not a number");
+      fail("field " + std::to_string(index + 1) + " (" + name + "): '" + printable(fields[index]) +
+           "' is not a number");
     }
     return value;
   }
@@ -94,8 +94,8 @@ class LineReader {
     fields->clear();
     std::size_t i = 0;
     while (i < line.size()) {
-      while (i < line.size() && (line[i] == ' ' || line[i] == '\t' || line[i] == '\r' ||
-                                 line[i] == ',')) {
+      while (i < line.size() &&
+             (line[i] == ' ' || line[i] == '\t' || line[i] == '\r' || line[i] == ',')) {
         ++i;
       }
       const std::size_t start = i;
@@ -194,7 +194,8 @@ LidarLog load_scans(const std::string& path) {
     log.add(scan);
     ++scans;
   }
-  if (scans == 0) throw Error(path + (reader.empty() ? ": empty scans file" : ": no scans in file"));
+  if (scans == 0)
+    throw Error(path + (reader.empty() ? ": empty scans file" : ": no scans in file"));
   if (log.num_points() == 0) {
     throw Error(path +
                 ": no valid range in any scan (every range is nan, inf or outside "

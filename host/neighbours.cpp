@@ -1,12 +1,11 @@
 #include "rqecal/neighbours.hpp"
 
 #include <algorithm>
-#include <exception>
 #include <cmath>
+#include <exception>
+#include <flann/flann.hpp>
 #include <limits>
 #include <thread>
-
-#include <flann/flann.hpp>
 
 #include "rqecal/error.hpp"
 

@@ -22,9 +22,8 @@ std::vector<SweepSample> sweep(CostFunction& cost, const Calibration& centre,
   std::string why;
   if (!options.IsValid(&why)) throw Error("invalid sweep options: " + why);
   cost.resolve_radius(centre);
-  const double widths[kNumParams] = {options.translation, options.translation,
-                                     options.translation, options.rotation,
-                                     options.rotation,    options.rotation,
+  const double widths[kNumParams] = {options.translation, options.translation, options.translation,
+                                     options.rotation,    options.rotation,    options.rotation,
                                      options.scale,       options.time_offset};
   std::vector<SweepSample> samples;
   for (int p = 0; p < kNumParams; ++p) {

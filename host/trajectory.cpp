@@ -1,16 +1,13 @@
 #include "rqecal/trajectory.hpp"
 
-#include "rqecal/geometry.hpp"
-
+#include <Eigen/Dense>
 #include <algorithm>
 #include <cmath>
 
-#include <Eigen/Dense>
-
 #include "rqecal/error.hpp"
+#include "rqecal/geometry.hpp"
 
 namespace rqecal {
-
 
 Trajectory::Trajectory(std::vector<Pose> poses) : poses_(std::move(poses)) {}
 

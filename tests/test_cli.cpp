@@ -1,6 +1,5 @@
 // The rqecal executable: exit codes, messages on stderr, no output file on failure.
 #include <gtest/gtest.h>
-
 #include <sys/wait.h>
 
 #include <array>
@@ -39,8 +38,9 @@ std::string temp(const std::string& name, const std::string& text) {
 bool exists(const std::string& path) { return std::ifstream(path).good(); }
 
 const std::string kPoses = "0 0 0 0 0 0 0 1\n1 1 0 0 0 0 0 1\n2 2 0 0 0 0 0 1\n";
-const std::string kScans = "0.5 -1 0.1 0.1 30 1 1 1 1 1 1 1 1 1 1 1 1 1 1 1 1 1 1 1\n"
-                           "1.5 -1 0.1 0.1 30 1 1 1 1 1 1 1 1 1 1 1 1 1 1 1 1 1 1 1\n";
+const std::string kScans =
+    "0.5 -1 0.1 0.1 30 1 1 1 1 1 1 1 1 1 1 1 1 1 1 1 1 1 1 1\n"
+    "1.5 -1 0.1 0.1 30 1 1 1 1 1 1 1 1 1 1 1 1 1 1 1 1 1 1 1\n";
 
 }  // namespace
 
@@ -55,7 +55,7 @@ TEST(Cli, HelpOnEverySubcommand) {
 TEST(Cli, CostPrintsJsonWithTheDocumentedFields) {
   const std::string poses = temp("p.txt", kPoses), scans = temp("s.txt", kScans);
   const CliRun r = run("cost --poses " + poses + " --scans " + scans +
-                    " --calib 0,0,0,0,0,0,1 --radius 0.3 --backend cpu --json");
+                       " --calib 0,0,0,0,0,0,1 --radius 0.3 --backend cpu --json");
   ASSERT_EQ(r.code, 0) << r.output;
   for (const char* key : {"\"points\"", "\"pairs\"", "\"sum\"", "\"cost\"", "\"entropy\"",
                           "\"seconds\"", "\"backend\"", "\"device\""}) {
@@ -85,15 +85,18 @@ TEST(Cli, BadInputFailsWithFileLineAndNoOutput) {
        "no scan lies within the pose time span"},
       {good_poses, temp("nr.txt", "0.5 -1 0.1 0.1 30 nan inf 0.01\n"), "0,0,0,0,0,0",
        "no valid range"},
-      {good_poses, temp("bin.txt", std::string("\x7f" "ELF\x02\x01\x01\0\0", 9)), "0,0,0,0,0,0",
-       ":1: binary"},
+      {good_poses,
+       temp("bin.txt", std::string("\x7f"
+                                   "ELF\x02\x01\x01\0\0",
+                                   9)),
+       "0,0,0,0,0,0", ":1: binary"},
       {good_poses, good_scans, "0,0,zero,0,0,0", "--init: z 'zero' is not a finite number"},
       {good_poses, good_scans, "0,0,0,0,0", "--init: expected 6 or 7"},
       {good_poses, good_scans, "0,0,0,0,0,0,-1", "scale must be positive"},
   };
   for (const Case& c : cases) {
     const CliRun r = run("calibrate --quiet --backend cpu --poses " + c.poses + " --scans " +
-                      c.scans + " --init " + c.init + " --out " + out);
+                         c.scans + " --init " + c.init + " --out " + out);
     EXPECT_NE(r.code, 0) << r.output;
     EXPECT_LT(r.code, 128) << "crashed: " << r.output;
     EXPECT_NE(r.output.find(c.expect), std::string::npos)
@@ -130,7 +133,8 @@ TEST(Cli, CostIsBitReproducibleAcrossThreadCounts) {
                            "/scans.txt --calib 0.12,-0.03,0.22,3,-2,6,1 --radius 0.15 --json";
   auto cost_line = [](const std::string& out) {
     const auto at = out.find("\"cost\"");
-    return at == std::string::npos ? std::string("missing") : out.substr(at, out.find('\n', at) - at);
+    return at == std::string::npos ? std::string("missing")
+                                   : out.substr(at, out.find('\n', at) - at);
   };
   const CliRun one = run_with_env("POCL_MAX_PTHREAD_COUNT=1", args);
   const CliRun two = run_with_env("POCL_MAX_PTHREAD_COUNT=2", args);

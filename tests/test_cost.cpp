@@ -29,7 +29,8 @@ Brute brute_force(const WorldCloud& cloud, double r, double sigma, std::uint32_t
     for (std::size_t j = i; j < cloud.size(); ++j) {
       const Eigen::Vector3d d = cloud.p_G[i] - cloud.p_G[j];
       if (d.norm() > r) continue;
-      const auto gap = std::abs(static_cast<long>(cloud.scan[i]) - static_cast<long>(cloud.scan[j]));
+      const auto gap =
+          std::abs(static_cast<long>(cloud.scan[i]) - static_cast<long>(cloud.scan[j]));
       if (gap < static_cast<long>(min_gap)) continue;
       const Eigen::Matrix3d S =
           full(cloud.cov[i]) + full(cloud.cov[j]) + 2 * sigma * sigma * Eigen::Matrix3d::Identity();
@@ -225,7 +226,7 @@ TEST(OpenCl, DeviceGridMatchesBruteForce) {
   for (const bool with_covariance : {false, true}) {
     WorldCloud cloud = random_cloud(2000, with_covariance, 9);
     for (auto& p : cloud.p_G) p = 3.0 * p - Eigen::Vector3d(1.5, 1.5, 10);  // many cells, < 0
-    cloud.p_G.push_back(cloud.p_G[5]);  // a duplicate point
+    cloud.p_G.push_back(cloud.p_G[5]);                                      // a duplicate point
     cloud.cov.push_back(cloud.cov[5]);
     cloud.scan.push_back(cloud.scan.back() + 1);
     auto backend = make_opencl_backend();
@@ -286,8 +287,8 @@ TEST(Radius, DerivedFromTheLargestKernelStdDeviation) {
   CostFunction with_cov(scene.log, scene.trajectory, options, make_cpu_backend());
   Calibration c;
   c.scale = 2;  // Sigma = s^2 a^2 I
-  EXPECT_NEAR(with_cov.resolve_radius(c),
-              3 * std::sqrt(2 * 0.04 * 0.04 + 2 * 4 * 0.02 * 0.02), 1e-12);
+  EXPECT_NEAR(with_cov.resolve_radius(c), 3 * std::sqrt(2 * 0.04 * 0.04 + 2 * 4 * 0.02 * 0.02),
+              1e-12);
   options.radius = 0.3;
   CostFunction fixed(scene.log, scene.trajectory, options, make_cpu_backend());
   EXPECT_EQ(fixed.resolve_radius(c), 0.3);

@@ -168,8 +168,9 @@ TEST(Smoothing, ReducesWhiteNoise) {
     p.q_G_C = Eigen::Quaterniond(rotation_from_rpy(0.2 * std::sin(p.stamp), 0.1, 0.3 * p.stamp));
     truth.push_back(p);
     p.t_G_C += Eigen::Vector3d(noise(rng), noise(rng), noise(rng));
-    p.q_G_C = Eigen::Quaterniond(exp_so3(0.35 * Eigen::Vector3d(noise(rng), noise(rng), noise(rng))) *
-                                 p.q_G_C.toRotationMatrix());
+    p.q_G_C =
+        Eigen::Quaterniond(exp_so3(0.35 * Eigen::Vector3d(noise(rng), noise(rng), noise(rng))) *
+                           p.q_G_C.toRotationMatrix());
     noisy.push_back(p);
   }
   const Trajectory smooth = smooth_trajectory(Trajectory(noisy), 0.2);

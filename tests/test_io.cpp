@@ -67,14 +67,13 @@ TEST(Poses, BadInputNamesFileLineAndProblem) {
             std::string::npos);
   EXPECT_NE(pose_error("0 0 0 0 0 0 0 0\n").find(":1: zero quaternion"), std::string::npos);
   EXPECT_NE(pose_error("0 0 0 0 0 0 0 1.2\n").find("far from 1"), std::string::npos);
-  EXPECT_NE(pose_error("nan 0 0 0 0 0 0 1\n").find("(timestamp) is not finite"),
-            std::string::npos);
-  EXPECT_NE(pose_error("inf 0 0 0 0 0 0 1\n").find("(timestamp) is not finite"),
-            std::string::npos);
+  EXPECT_NE(pose_error("nan 0 0 0 0 0 0 1\n").find("(timestamp) is not finite"), std::string::npos);
+  EXPECT_NE(pose_error("inf 0 0 0 0 0 0 1\n").find("(timestamp) is not finite"), std::string::npos);
   EXPECT_NE(pose_error("0 0 0 0 0 0 0 1e999\n").find("out of range"), std::string::npos);
   EXPECT_NE(pose_error(std::string("\x89PNG\r\n\x1a\n\0\0\0", 11)).find("binary"),
             std::string::npos);
-  EXPECT_NE(pose_error(std::string(kGoodPose) + std::string("1 0 0\0 0 0 0 0 1\n", 18)).find(":2: binary"),
+  EXPECT_NE(pose_error(std::string(kGoodPose) + std::string("1 0 0\0 0 0 0 0 1\n", 18))
+                .find(":2: binary"),
             std::string::npos);
 }
 

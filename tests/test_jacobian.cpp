@@ -29,7 +29,8 @@ TEST(Jacobian, MatchesCentralDifferences) {
     for (int k = 0; k < 6; ++k) {
       Eigen::Matrix<double, 6, 1> d = Eigen::Matrix<double, 6, 1>::Zero();
       d[k] = h;
-      const Eigen::Vector3d column = (perturbed(d, R, t, q, s) - perturbed(-d, R, t, q, s)) / (2 * h);
+      const Eigen::Vector3d column =
+          (perturbed(d, R, t, q, s) - perturbed(-d, R, t, q, s)) / (2 * h);
       EXPECT_LT((column - J.col(k)).norm(), 1e-7 * (1 + q.norm())) << "column " << k;
     }
   }

@@ -5,17 +5,16 @@
 #include <filesystem>
 #include <fstream>
 #include <memory>
+#include <nlohmann/json.hpp>
 #include <sstream>
 
-#include <nlohmann/json.hpp>
-
+#include "cli/plot.hpp"
 #include "rqecal/calibrate.hpp"
 #include "rqecal/cost.hpp"
 #include "rqecal/error.hpp"
 #include "rqecal/io.hpp"
 #include "rqecal/simulate.hpp"
 #include "rqecal/sweep.hpp"
-#include "cli/plot.hpp"
 
 namespace rqecal::cli {
 namespace {
@@ -268,8 +267,8 @@ void add_calibrate_command(CLI::App& app) {
     options.initial.time_offset = a->time_offset;
     options.max_rotation = deg2rad(a->max_rotation_deg);
     options.step_rotation = deg2rad(a->step_rotation_deg);
-    for (const std::string& name : a->estimate.empty() ? std::vector<std::string>{}
-                                                       : split_list(a->estimate)) {
+    for (const std::string& name :
+         a->estimate.empty() ? std::vector<std::string>{} : split_list(a->estimate)) {
       if (name != "scale" && name != "time_offset") {
         throw Error("--estimate: unknown parameter '" + name + "' (expected scale, time_offset)");
       }
@@ -279,8 +278,7 @@ void add_calibrate_command(CLI::App& app) {
          a->fix.empty() ? std::vector<std::string>{} : split_list(a->fix)) {
       const int p = param_index(name);
       if (p < 0 || p > kYaw) {
-        throw Error("--fix: unknown parameter '" + name +
-                    "' (expected x, y, z, roll, pitch, yaw)");
+        throw Error("--fix: unknown parameter '" + name + "' (expected x, y, z, roll, pitch, yaw)");
       }
       options.free[p] = false;
     }
@@ -317,8 +315,8 @@ void add_calibrate_command(CLI::App& app) {
     if (!a->quiet) {
       options.progress = [](const CalibrationProgress& p) {
         if (p.evaluation % 20 == 0) {
-          std::fprintf(stderr, "  evaluation %4d  round %d  cost %.10g  best %.10g\n",
-                       p.evaluation, p.round, p.cost, p.best_cost);
+          std::fprintf(stderr, "  evaluation %4d  round %d  cost %.10g  best %.10g\n", p.evaluation,
+                       p.round, p.cost, p.best_cost);
         }
       };
     }
@@ -442,8 +440,10 @@ void add_sweep_command(CLI::App& app) {
 
     // offset in display units: mm, degrees, percent, milliseconds
     auto display = [](int p, double offset) {
-      return p <= kZ ? 1000 * offset : p <= kYaw ? rad2deg(offset) : p == kScale ? 100 * offset
-                                                                                : 1000 * offset;
+      return p <= kZ       ? 1000 * offset
+             : p <= kYaw   ? rad2deg(offset)
+             : p == kScale ? 100 * offset
+                           : 1000 * offset;
     };
     static const char* kUnits[] = {"mm", "mm", "mm", "deg", "deg", "deg", "%", "ms"};
     std::string csv = "parameter,offset,offset_display,unit,cost,pairs\n";
@@ -546,23 +546,24 @@ void add_simulate_command(CLI::App& app) {
     if (ec) throw Error(dir + ": cannot create the output folder: " + ec.message());
     write_tum_poses(dir + "/poses.txt", log.poses);
     write_scans(dir + "/scans.txt", log.scans);
-    const json truth_json = {
-        {"calibration", calibration_json(log.truth)},
-        {"initial", calibration_json(log.initial)},
-        {"env", options.env},
-        {"seed", options.seed},
-        {"duration", options.duration},
-        {"lidar", {{"rate_hz", options.lidar_rate},
-                   {"fov_deg", *fov_deg},
-                   {"beam_deg", *beam_deg},
-                   {"range_max", options.range_max},
-                   {"range_noise", options.range_noise}}},
-        {"poses", {{"rate_hz", options.pose_rate},
-                   {"noise_pos", options.pose_noise_pos},
-                   {"noise_rot_deg", *rot_noise_deg}}}};
+    const json truth_json = {{"calibration", calibration_json(log.truth)},
+                             {"initial", calibration_json(log.initial)},
+                             {"env", options.env},
+                             {"seed", options.seed},
+                             {"duration", options.duration},
+                             {"lidar",
+                              {{"rate_hz", options.lidar_rate},
+                               {"fov_deg", *fov_deg},
+                               {"beam_deg", *beam_deg},
+                               {"range_max", options.range_max},
+                               {"range_noise", options.range_noise}}},
+                             {"poses",
+                              {{"rate_hz", options.pose_rate},
+                               {"noise_pos", options.pose_noise_pos},
+                               {"noise_rot_deg", *rot_noise_deg}}}};
     write_text_file(dir + "/truth.json", truth_json.dump(2) + "\n");
-    std::printf("wrote %s/poses.txt (%zu poses), scans.txt (%zu scans), truth.json\n",
-                dir.c_str(), log.poses.size(), log.scans.size());
+    std::printf("wrote %s/poses.txt (%zu poses), scans.txt (%zu scans), truth.json\n", dir.c_str(),
+                log.poses.size(), log.scans.size());
   });
 }
 

@@ -18,17 +18,21 @@ void require_gnuplot() {
 void plot_sweep(const std::string& csv_path, const std::string& png_path, const std::string& title,
                 const std::vector<std::string>& params) {
   static const std::map<std::string, std::string> kLabels = {
-      {"x", "x offset, mm"},         {"y", "y offset, mm"},         {"z", "z offset, mm"},
-      {"roll", "roll offset, deg"},  {"pitch", "pitch offset, deg"}, {"yaw", "yaw offset, deg"},
-      {"scale", "scale offset, %"}, {"time_offset", "time offset, ms"}};
+      {"x", "x offset, mm"},          {"y", "y offset, mm"},
+      {"z", "z offset, mm"},          {"roll", "roll offset, deg"},
+      {"pitch", "pitch offset, deg"}, {"yaw", "yaw offset, deg"},
+      {"scale", "scale offset, %"},   {"time_offset", "time offset, ms"}};
   const std::string tmp_png = png_path + ".tmp.png";
   std::string script =
       "set terminal pngcairo size 1600,800 font ',10'\n"
-      "set output '" + tmp_png + "'\n"
+      "set output '" +
+      tmp_png +
+      "'\n"
       "set datafile separator ','\n"
       "set key off\nset grid\nset ylabel 'cost'\nset format y '%.4g'\n"
       "set arrow from 0, graph 0 to 0, graph 1 nohead dashtype 2 lc rgb 'gray40'\n"
-      "set multiplot layout 2,4 title '" + title + "'\n";
+      "set multiplot layout 2,4 title '" +
+      title + "'\n";
   for (const std::string& name : params) {
     script += "set xlabel '" + kLabels.at(name) + "'\n";
     script += "plot '" + csv_path + "' every ::1 using (strcol(1) eq '" + name +

@@ -4,7 +4,6 @@
 #define CL_HPP_MINIMUM_OPENCL_VERSION 120
 #define CL_HPP_ENABLE_EXCEPTIONS
 #include <CL/opencl.hpp>
-
 #include <algorithm>
 #include <cctype>
 #include <cstdlib>
@@ -23,19 +22,31 @@ constexpr int kItemsPerWorkItem = 16;
 
 const char* cl_error_name(cl_int code) {
   switch (code) {
-    case CL_DEVICE_NOT_FOUND: return "CL_DEVICE_NOT_FOUND";
-    case CL_DEVICE_NOT_AVAILABLE: return "CL_DEVICE_NOT_AVAILABLE";
-    case CL_MEM_OBJECT_ALLOCATION_FAILURE: return "CL_MEM_OBJECT_ALLOCATION_FAILURE";
-    case CL_OUT_OF_RESOURCES: return "CL_OUT_OF_RESOURCES";
-    case CL_OUT_OF_HOST_MEMORY: return "CL_OUT_OF_HOST_MEMORY";
-    case CL_BUILD_PROGRAM_FAILURE: return "CL_BUILD_PROGRAM_FAILURE";
-    case CL_INVALID_VALUE: return "CL_INVALID_VALUE";
-    case CL_INVALID_BUFFER_SIZE: return "CL_INVALID_BUFFER_SIZE";
-    case CL_INVALID_WORK_GROUP_SIZE: return "CL_INVALID_WORK_GROUP_SIZE";
-    case CL_INVALID_KERNEL_ARGS: return "CL_INVALID_KERNEL_ARGS";
-    case CL_PLATFORM_NOT_FOUND_KHR: return "CL_PLATFORM_NOT_FOUND_KHR (no OpenCL platform; "
-                                           "install pocl-opencl-icd)";
-    default: return "an OpenCL error";
+    case CL_DEVICE_NOT_FOUND:
+      return "CL_DEVICE_NOT_FOUND";
+    case CL_DEVICE_NOT_AVAILABLE:
+      return "CL_DEVICE_NOT_AVAILABLE";
+    case CL_MEM_OBJECT_ALLOCATION_FAILURE:
+      return "CL_MEM_OBJECT_ALLOCATION_FAILURE";
+    case CL_OUT_OF_RESOURCES:
+      return "CL_OUT_OF_RESOURCES";
+    case CL_OUT_OF_HOST_MEMORY:
+      return "CL_OUT_OF_HOST_MEMORY";
+    case CL_BUILD_PROGRAM_FAILURE:
+      return "CL_BUILD_PROGRAM_FAILURE";
+    case CL_INVALID_VALUE:
+      return "CL_INVALID_VALUE";
+    case CL_INVALID_BUFFER_SIZE:
+      return "CL_INVALID_BUFFER_SIZE";
+    case CL_INVALID_WORK_GROUP_SIZE:
+      return "CL_INVALID_WORK_GROUP_SIZE";
+    case CL_INVALID_KERNEL_ARGS:
+      return "CL_INVALID_KERNEL_ARGS";
+    case CL_PLATFORM_NOT_FOUND_KHR:
+      return "CL_PLATFORM_NOT_FOUND_KHR (no OpenCL platform; "
+             "install pocl-opencl-icd)";
+    default:
+      return "an OpenCL error";
   }
 }
 
@@ -75,10 +86,10 @@ cl::Device choose_device(std::string selector) {
     platform = device = -1;
   }
   for (const auto& info : all) {
-    const bool match = selector.empty()  ? info.double_precision
-                       : platform >= 0   ? info.platform == platform && info.device == device
-                                         : lower(info.device_name).find(lower(selector)) !=
-                                             std::string::npos;
+    const bool match = selector.empty() ? info.double_precision
+                       : platform >= 0
+                           ? info.platform == platform && info.device == device
+                           : lower(info.device_name).find(lower(selector)) != std::string::npos;
     if (!match) continue;
     if (!info.double_precision) {
       throw Error("OpenCL: device '" + info.device_name + "' has no double precision");
@@ -87,9 +98,9 @@ cl::Device choose_device(std::string selector) {
     platforms()[info.platform].getDevices(CL_DEVICE_TYPE_ALL, &devices);
     return devices[info.device];
   }
-  throw Error(selector.empty() ? "OpenCL: no device with double precision"
-                               : "OpenCL: no device matches '" + selector +
-                                     "' (see `rqecal devices`)");
+  throw Error(selector.empty()
+                  ? "OpenCL: no device with double precision"
+                  : "OpenCL: no device matches '" + selector + "' (see `rqecal devices`)");
 }
 
 // Context, queue and built program for one device and build configuration, shared by all
@@ -107,7 +118,7 @@ std::shared_ptr<Runtime> runtime_for(const cl::Device& device, int work_group_si
       opencl::embedded_kernels().at("rqe_sum.cl") + opencl::embedded_kernels().at("rqe_grid.cl");
   const std::string defines = "#define REAL double\n#define WG " + std::to_string(work_group_size) +
                               "\n#define ITEMS " + std::to_string(kItemsPerWorkItem) + "\n";
-  const std::string key = std::to_string(reinterpret_cast<std::uintptr_t>(device()) ) + "|" +
+  const std::string key = std::to_string(reinterpret_cast<std::uintptr_t>(device())) + "|" +
                           defines + "|" + std::to_string(std::hash<std::string>{}(source));
   static std::mutex mutex;
   static std::map<std::string, std::shared_ptr<Runtime>> cache;
@@ -134,10 +145,10 @@ std::shared_ptr<Runtime> runtime_for(const cl::Device& device, int work_group_si
 struct CellGrid {
   static constexpr int kKeyBits = 21;  // per axis, as KEY_BITS in rqe_grid.cl
   std::vector<std::pair<std::uint64_t, std::uint32_t>> order;  // (cell key, point)
-  std::vector<double> p, cov;                                 // in cell order
-  std::vector<cl_uint> scan;                                  // in cell order
-  std::vector<cl_ulong> cell_keys;                            // sorted, unique
-  std::vector<cl_uint> cell_start;                            // cell c: [start[c], start[c+1])
+  std::vector<double> p, cov;                                  // in cell order
+  std::vector<cl_uint> scan;                                   // in cell order
+  std::vector<cl_ulong> cell_keys;                             // sorted, unique
+  std::vector<cl_uint> cell_start;                             // cell c: [start[c], start[c+1])
   std::vector<cl_uint> point_cell;
   bool isotropic = true;  // every covariance is zero: the kernel needs no cov buffer
 
@@ -145,16 +156,16 @@ struct CellGrid {
     Eigen::Vector3d lo = cloud.p_G.front();
     for (const auto& x : cloud.p_G) lo = lo.cwiseMin(x);
     const double limit = static_cast<double>((1ULL << kKeyBits) - 2);
-    isotropic = std::all_of(cloud.cov.begin(), cloud.cov.end(), [](const SymMat3& c) {
-      return c == SymMat3{0, 0, 0, 0, 0, 0};
-    });
+    isotropic = std::all_of(cloud.cov.begin(), cloud.cov.end(),
+                            [](const SymMat3& c) { return c == SymMat3{0, 0, 0, 0, 0, 0}; });
     order.resize(cloud.size());
     for (std::size_t i = 0; i < cloud.size(); ++i) {
       // +1 keeps the stencil's -1 neighbours non-negative.
       const Eigen::Vector3d c = ((cloud.p_G[i] - lo) / radius).array().floor() + 1.0;
       if (!(c.maxCoeff() < limit)) {
-        throw Error("OpenCL grid: the cloud spans more than 2^21 cells of the radius per axis; "
-                    "use a larger radius or the FLANN pair list (--neighbours flann)");
+        throw Error(
+            "OpenCL grid: the cloud spans more than 2^21 cells of the radius per axis; "
+            "use a larger radius or the FLANN pair list (--neighbours flann)");
       }
       const auto key = (static_cast<std::uint64_t>(c.z()) << (2 * kKeyBits)) |
                        (static_cast<std::uint64_t>(c.y()) << kKeyBits) |
@@ -331,8 +342,8 @@ class OpenClBackend final : public CostBackend {
     const std::size_t pair_bytes = candidates.size() * sizeof(cl_uint);
     bool grown = reserve(&first_, &first_capacity_, pair_bytes, CL_MEM_READ_ONLY);
     grown = reserve(&second_, &second_capacity_, pair_bytes, CL_MEM_READ_ONLY) || grown;
-    if (candidates.size() > 0 && (grown || &candidates != uploaded_list_ ||
-                                  candidates.version != uploaded_version_)) {
+    if (candidates.size() > 0 &&
+        (grown || &candidates != uploaded_list_ || candidates.version != uploaded_version_)) {
       rt_->queue.enqueueWriteBuffer(first_, CL_FALSE, 0, pair_bytes, candidates.first.data());
       rt_->queue.enqueueWriteBuffer(second_, CL_FALSE, 0, pair_bytes, candidates.second.data());
       uploaded_list_ = &candidates;
@@ -371,8 +382,8 @@ class OpenClBackend final : public CostBackend {
   std::string device_name_;
   cl::Buffer points_, covariances_, first_, second_, partial_sums_, partial_counts_;
   cl::Buffer scans_, cell_keys_, cell_start_, point_cell_, partial_self_;
-  std::size_t scans_capacity_ = 0, cell_keys_capacity_ = 0, cell_start_capacity_ = 0, point_cell_capacity_ = 0,
-              partial_self_capacity_ = 0;
+  std::size_t scans_capacity_ = 0, cell_keys_capacity_ = 0, cell_start_capacity_ = 0,
+              point_cell_capacity_ = 0, partial_self_capacity_ = 0;
   CellGrid grid_;
   std::size_t points_capacity_ = 0, covariances_capacity_ = 0, first_capacity_ = 0,
               second_capacity_ = 0, partial_sums_capacity_ = 0, partial_counts_capacity_ = 0;

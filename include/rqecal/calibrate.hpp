@@ -29,18 +29,18 @@ struct CalibrateOptions {
   // The search box is centred here when set (a schedule keeps the user's box), else at initial.
   std::optional<Calibration> box_centre;
   // Half-widths of the search box around its centre.
-  double max_translation = 0.3;          // m
-  double max_rotation = deg2rad(20);     // rad
-  double max_scale_change = 0.3;         // relative
-  double max_time_offset = 0.1;          // s
+  double max_translation = 0.3;       // m
+  double max_rotation = deg2rad(20);  // rad
+  double max_scale_change = 0.3;      // relative
+  double max_time_offset = 0.1;       // s
   // Initial steps of the search, one per kind of parameter.
-  double step_translation = 0.02;        // m
-  double step_rotation = deg2rad(2);     // rad
-  double step_scale = 0.01;              // relative
-  double step_time_offset = 0.005;       // s
-  double xtol = 1e-3;        // stop when a step moves every parameter less than xtol * its step
+  double step_translation = 0.02;     // m
+  double step_rotation = deg2rad(2);  // rad
+  double step_scale = 0.01;           // relative
+  double step_time_offset = 0.005;    // s
+  double xtol = 1e-3;  // stop when a step moves every parameter less than xtol * its step
   int max_evaluations = 2000;
-  int restarts = 2;          // further rounds from the best point, with half the step each
+  int restarts = 2;  // further rounds from the best point, with half the step each
   std::function<void(const CalibrationProgress&)> progress;  // called after every evaluation
 
   bool IsValid(std::string* why) const;
@@ -74,8 +74,8 @@ struct KernelStage {
 
 // A search per stage, each from the previous stage's result and inside the box around
 // options.initial (so a coarse stage cannot walk the later ones away); `cost_options` gives
-// everything but sigma and radius. The report's costs are those of the last stage (its initial_cost is the
-// last stage's cost at options.initial); evaluations and times add up over the stages.
+// everything but sigma and radius. The report's costs are those of the last stage (its initial_cost
+// is the last stage's cost at options.initial); evaluations and times add up over the stages.
 CalibrationReport calibrate_coarse_to_fine(
     const LidarLog& log, const Trajectory& trajectory, const CostOptions& cost_options,
     const std::vector<KernelStage>& stages, const CalibrateOptions& options,

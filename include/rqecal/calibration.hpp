@@ -3,10 +3,9 @@
 // clocks' offset. Parameter order everywhere: x, y, z, roll, pitch, yaw, scale, time_offset.
 // Units inside the library: metres, radians, metres per egomotion unit, seconds. Files and flags
 // use degrees for the angles; conversion happens at the edges (CLI, JSON).
+#include <Eigen/Geometry>
 #include <array>
 #include <string>
-
-#include <Eigen/Geometry>
 
 namespace rqecal {
 

@@ -4,11 +4,10 @@
 //   p_G = s * t_k + R_k * q,  q = R_C_L * p_L + t_C_L
 //   Pose perturbation (dt, dtheta): t = t_k + dt (egomotion units), R = Exp(dtheta) * R_k
 //   J = d p_G / d(dt, dtheta) = [ s * I, -[R_k q]x ],  Sigma = J Q J^T
+#include <Eigen/Core>
 #include <array>
 #include <cstdint>
 #include <vector>
-
-#include <Eigen/Core>
 
 #include "rqecal/calibration.hpp"
 #include "rqecal/geometry.hpp"

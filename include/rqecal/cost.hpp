@@ -26,11 +26,11 @@ const char* cost_kind_name(CostKind kind);
 struct CostOptions {
   CostKind kind = CostKind::kPaper;
   std::uint32_t min_scan_gap = 20;  // mean: pairs from scans at least this many scans apart
-  double sigma = 0.05;           // isotropic kernel standard deviation, m
-  double radius = 0;             // neighbour radius r, m; 0 derives it (below)
-  double radius_stddevs = 3;     // derived r = radius_stddevs * largest pair-kernel std deviation
-  double pose_sigma_pos = 0;     // pose position std deviation, egomotion units
-  double pose_sigma_rot = 0;     // pose rotation std deviation, radians
+  double sigma = 0.05;              // isotropic kernel standard deviation, m
+  double radius = 0;                // neighbour radius r, m; 0 derives it (below)
+  double radius_stddevs = 3;  // derived r = radius_stddevs * largest pair-kernel std deviation
+  double pose_sigma_pos = 0;  // pose position std deviation, egomotion units
+  double pose_sigma_rot = 0;  // pose rotation std deviation, radians
   // Where the neighbour pairs come from: true lets a backend that can (OpenCL) search them on the
   // device with a uniform grid; false, or a backend that cannot, uses the host's FLANN pair list.
   bool device_grid = true;
@@ -85,7 +85,7 @@ class CostFunction {
   double skin_ = 0;
   WorldCloud cloud_;
   PairList candidates_;
-  std::vector<Eigen::Vector3d> candidates_at_;  // where the points were at the last search
+  std::vector<Eigen::Vector3d> candidates_at_;   // where the points were at the last search
   std::vector<std::uint32_t> candidates_scans_;  // and which scans they came from
   std::size_t neighbour_searches_ = 0;
 };

@@ -1,10 +1,9 @@
 #pragma once
 // Lidar returns in the lidar frame L, kept flat and in acquisition order (order matters for the
 // speed of the neighbour search and of the pair kernel).
+#include <Eigen/Core>
 #include <cstddef>
 #include <vector>
-
-#include <Eigen/Core>
 
 namespace rqecal {
 
@@ -22,9 +21,9 @@ struct LaserScan {
 };
 
 struct LidarLog {
-  std::vector<double> stamps;             // one per scan, seconds
+  std::vector<double> stamps;              // one per scan, seconds
   std::vector<std::size_t> scan_begin{0};  // scan k holds points [scan_begin[k], scan_begin[k+1])
-  std::vector<Eigen::Vector3d> points_L;  // metres
+  std::vector<Eigen::Vector3d> points_L;   // metres
 
   std::size_t num_scans() const { return stamps.size(); }
   std::size_t num_points() const { return points_L.size(); }

@@ -1,9 +1,8 @@
 #pragma once
 // Radius neighbour pairs over a point cloud, from a FLANN kd-tree.
+#include <Eigen/Core>
 #include <cstdint>
 #include <vector>
-
-#include <Eigen/Core>
 
 namespace rqecal {
 

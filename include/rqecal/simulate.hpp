@@ -23,37 +23,37 @@ struct SimOptions {
   double duration = 20;  // s
 
   // Lidar (Hokuyo UTM-30LX as modelled in the paper).
-  double lidar_rate = 40;             // Hz
+  double lidar_rate = 40;               // Hz
   double field_of_view = deg2rad(240);  // rad, centred on the lidar's x axis
-  double beam_step = deg2rad(0.25);   // rad
-  double range_min = 0.1;             // m
-  double range_max = 20;              // m
-  double range_noise = 0.05;          // m, Gaussian
+  double beam_step = deg2rad(0.25);     // rad
+  double range_min = 0.1;               // m
+  double range_max = 20;                // m
+  double range_noise = 0.05;            // m, Gaussian
 
   // Egomotion sensor.
-  double pose_rate = 200;                  // Hz
-  double pose_noise_pos = 0.05;            // m, Gaussian per axis, before scaling
-  double pose_noise_rot = deg2rad(1);      // rad, Gaussian per axis, R = Exp(noise) R_true
+  double pose_rate = 200;              // Hz
+  double pose_noise_pos = 0.05;        // m, Gaussian per axis, before scaling
+  double pose_noise_rot = deg2rad(1);  // rad, Gaussian per axis, R = Exp(noise) R_true
 
   // Platform motion: sums of sinusoids about the world's free centre.
-  double motion_translation = 1.0;         // m, amplitude per axis (z uses a third of it)
-  double motion_rotation = deg2rad(15);    // rad, amplitude of roll and pitch (yaw: 4x)
+  double motion_translation = 1.0;       // m, amplitude per axis (z uses a third of it)
+  double motion_rotation = deg2rad(15);  // rad, amplitude of roll and pitch (yaw: 4x)
 
   // Truth; scale = metres per egomotion unit, time_offset in seconds.
   Calibration truth{0.10, -0.05, 0.20, deg2rad(2), deg2rad(-3), deg2rad(5), 1.0, 0.0};
 
   // The initial guess written beside the truth: each translation axis, rotation axis and the
   // scale moved by these amounts with a random sign.
-  double init_translation = 0.05;  // m
+  double init_translation = 0.05;     // m
   double init_rotation = deg2rad(5);  // rad
-  double init_scale = 0.10;        // relative
+  double init_scale = 0.10;           // relative
 
   bool IsValid(std::string* why) const;
 };
 
 struct SimLog {
-  std::vector<Pose> poses;        // egomotion poses, egomotion units, noisy
-  std::vector<LaserScan> scans;   // lidar clock
+  std::vector<Pose> poses;       // egomotion poses, egomotion units, noisy
+  std::vector<LaserScan> scans;  // lidar clock
   Calibration truth;
   Calibration initial;
 

@@ -10,18 +10,18 @@ namespace rqecal {
 
 struct SweepOptions {
   // Half-widths of each parameter's sweep.
-  double translation = 0.10;        // m
-  double rotation = deg2rad(5);     // rad
-  double scale = 0.10;              // relative
-  double time_offset = 0.05;        // s
-  int steps = 21;                   // samples per parameter, odd so that the centre is one
+  double translation = 0.10;     // m
+  double rotation = deg2rad(5);  // rad
+  double scale = 0.10;           // relative
+  double time_offset = 0.05;     // s
+  int steps = 21;                // samples per parameter, odd so that the centre is one
   std::array<bool, kNumParams> params{true, true, true, true, true, true, true, false};
   bool IsValid(std::string* why) const;
 };
 
 struct SweepSample {
-  int param = 0;       // Param index
-  double offset = 0;   // from the centre, in library units (m, rad, relative scale, s)
+  int param = 0;      // Param index
+  double offset = 0;  // from the centre, in library units (m, rad, relative scale, s)
   double cost = 0;
   std::uint64_t pairs = 0;
 };

@@ -1,13 +1,12 @@
 #pragma once
 // Egomotion poses T_G_C(k) with timestamps, in egomotion units, and their interpolation.
-#include <vector>
-
 #include <Eigen/Geometry>
+#include <vector>
 
 namespace rqecal {
 
 struct Pose {
-  double stamp = 0;             // seconds
+  double stamp = 0;  // seconds
   Eigen::Quaterniond q_G_C{1, 0, 0, 0};
   Eigen::Vector3d t_G_C{0, 0, 0};  // egomotion units
 };
