@@ -52,6 +52,13 @@ std::string CalibrationReport::BriefReport() const {
   return buf;
 }
 
+void CalibrationReport::add_effort(const CalibrationReport& other) {
+  evaluations += other.evaluations;
+  rounds += other.rounds;
+  seconds += other.seconds;
+  seconds_in_cost += other.seconds_in_cost;
+}
+
 namespace {
 
 const char* result_name(nlopt::result r) {
@@ -244,10 +251,7 @@ CalibrationReport calibrate_coarse_to_fine(
     o.radius = stages[s].radius;
     CostFunction cost(log, trajectory, o, make_backend());
     const CalibrationReport r = calibrate(cost, stage_options);
-    total.evaluations += r.evaluations;
-    total.rounds += r.rounds;
-    total.seconds += r.seconds;
-    total.seconds_in_cost += r.seconds_in_cost;
+    total.add_effort(r);
     if (s + 1 == stages.size()) {
       const CostEvaluation at_initial = cost.evaluate(options.initial);
       total.initial = options.initial;

@@ -18,6 +18,14 @@ double rotation_error_deg(const Calibration& a, const Calibration& b) {
   return rad2deg(Eigen::AngleAxisd(a.R_C_L().transpose() * b.R_C_L()).angle());
 }
 
+// A tiny default room log for the tests that only exercise the search's mechanics.
+SimLog short_log(double duration) {
+  SimOptions sim;
+  sim.duration = duration;
+  sim.beam_step = deg2rad(2);
+  return simulate(sim);
+}
+
 // An 8 s room log (1 degree beams to keep the test short), truth 10 cm / 5 degrees from zero.
 SimLog room_log(bool noisy_poses) {
   SimOptions sim;
@@ -96,10 +104,7 @@ TEST(Calibrate, MeanCostSearchEndsNearerTheTruth) {
 }
 
 TEST(Calibrate, CoarseToFineAddsUpItsStages) {
-  SimOptions sim;
-  sim.duration = 3;
-  sim.beam_step = deg2rad(2);
-  const SimLog log = simulate(sim);
+  const SimLog log = short_log(3);
   const LidarLog scans = log.lidar_log();
   const Trajectory poses = log.trajectory();
   CalibrateOptions options;
@@ -118,10 +123,7 @@ TEST(Calibrate, CoarseToFineAddsUpItsStages) {
 }
 
 TEST(Calibrate, InvalidOptionsAreReported) {
-  SimOptions sim;
-  sim.duration = 1;
-  sim.beam_step = deg2rad(2);
-  const SimLog log = simulate(sim);
+  const SimLog log = short_log(1);
   const LidarLog scans = log.lidar_log();
   const Trajectory poses = log.trajectory();
   CostFunction cost(scans, poses, CostOptions{}, make_cpu_backend());

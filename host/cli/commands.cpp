@@ -324,10 +324,7 @@ void add_calibrate_command(CLI::App& app) {
     if (!stages.empty()) {  // report the whole schedule from the user's initial guess
       r.initial = options.initial;
       r.initial_cost = cost.evaluate(options.initial).cost;
-      r.evaluations += coarse.evaluations;
-      r.rounds += coarse.rounds;
-      r.seconds += coarse.seconds;
-      r.seconds_in_cost += coarse.seconds_in_cost;
+      r.add_effort(coarse);
     }
     json schedule = json::array();
     for (const KernelStage& stage : stages) schedule.push_back({stage.sigma, stage.radius});

@@ -60,6 +60,8 @@ struct CalibrationReport {
   bool converged = false;      // ended on a tolerance rather than a limit or a failure
 
   std::string BriefReport() const;
+  // Adds the effort of another search (evaluations, rounds, times): a schedule's stages.
+  void add_effort(const CalibrationReport& other);
 };
 
 // Throws rqecal::Error on invalid options or when NLopt fails.
