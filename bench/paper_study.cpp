@@ -38,16 +38,22 @@ int main(int argc, char** argv) {
   std::string envs = "room,parking,plane_city,forest,triangles", cost = "mean", out;
   int seeds = 10;
   double duration = 20, beam_deg = 0.25, smooth = 0.2;
-  bool fix_scale = false;
+  double noise_pos = 0.05, noise_rot_deg = 1;
+  bool fix_scale = false, taper = false;
   app.add_option("--envs", envs, "Environments, comma-separated")->capture_default_str();
   app.add_option("--seeds", seeds, "Trajectories per environment (seeds 1..N)")
       ->capture_default_str();
   app.add_option("--duration", duration, "Log length, s")->capture_default_str();
   app.add_option("--beam-deg", beam_deg, "Angle between beams, degrees (paper: 0.25)")
       ->capture_default_str();
-  app.add_option("--cost", cost, "paper or mean")->capture_default_str();
+  app.add_option("--cost", cost, "paper, mean or point-mean")->capture_default_str();
   app.add_option("--smooth-poses", smooth, "Pose smoothing window, s (0: off)")
       ->capture_default_str();
+  app.add_option("--pose-noise-pos", noise_pos, "Simulated pose position noise, m")
+      ->capture_default_str();
+  app.add_option("--pose-noise-rot-deg", noise_rot_deg, "Simulated pose rotation noise, degrees")
+      ->capture_default_str();
+  app.add_flag("--taper", taper, "Tapered cutoff (1 - d^2/r^2)^2");
   app.add_flag("--fix-scale", fix_scale, "Hold the scale at its truth (6-DoF)");
   app.add_option("--out", out, "Output prefix (writes <out>.csv and <out>.md)")->required();
   CLI11_PARSE(app, argc, argv);
@@ -71,6 +77,8 @@ int main(int argc, char** argv) {
       sim.seed = static_cast<std::uint32_t>(seed);
       sim.duration = duration;
       sim.beam_step = deg2rad(beam_deg);
+      sim.pose_noise_pos = noise_pos;
+      sim.pose_noise_rot = deg2rad(noise_rot_deg);
       const SimLog log = simulate(sim);
       const LidarLog scans = log.lidar_log();
       const Trajectory poses =
@@ -79,6 +87,7 @@ int main(int argc, char** argv) {
       cost_options.sigma = 0.05;
       cost_options.radius = 0.15;
       cost_options.kind = cost_kind_from_name(cost);
+      cost_options.taper = taper;
       CostFunction cost_function(scans, poses, cost_options, make_opencl_backend());
       CalibrateOptions options;
       options.initial = log.initial;

@@ -11,10 +11,21 @@ namespace rqecal {
 CostKind cost_kind_from_name(const std::string& name) {
   if (name == "paper") return CostKind::kPaper;
   if (name == "mean") return CostKind::kMean;
-  throw Error("unknown cost '" + name + "' (expected paper or mean)");
+  if (name == "point-mean") return CostKind::kPointMean;
+  throw Error("unknown cost '" + name + "' (expected paper, mean or point-mean)");
 }
 
-const char* cost_kind_name(CostKind kind) { return kind == CostKind::kPaper ? "paper" : "mean"; }
+const char* cost_kind_name(CostKind kind) {
+  switch (kind) {
+    case CostKind::kPaper:
+      return "paper";
+    case CostKind::kMean:
+      return "mean";
+    case CostKind::kPointMean:
+      return "point-mean";
+  }
+  return "?";
+}
 
 bool CostOptions::IsValid(std::string* why) const {
   auto bad = [why](const std::string& what) {
@@ -108,8 +119,9 @@ KernelSums CostFunction::list_sum() {
 }
 
 KernelParams CostFunction::kernel_params() const {
-  const std::uint32_t gap = options_.kind == CostKind::kMean ? options_.min_scan_gap : 0;
-  return {radius_, options_.sigma, gap};
+  const bool paper = options_.kind == CostKind::kPaper;
+  return {radius_, options_.sigma, paper ? 0 : options_.min_scan_gap, options_.taper,
+          options_.kind == CostKind::kPointMean};
 }
 
 CostEvaluation CostFunction::evaluate(const Calibration& calib) {
@@ -136,12 +148,12 @@ CostEvaluation CostFunction::evaluate(const Calibration& calib) {
     const double m = static_cast<double>(e.points);
     e.entropy = -std::log((2 * sums.pair_sum + sums.self_sum) / (m * m));
   } else {
-    if (sums.pairs == 0) {
+    if (sums.pairs == 0 || !(sums.weight_sum > 0)) {
       throw Error("no point pairs within the radius from scans " +
                   std::to_string(options_.min_scan_gap) +
                   " or more apart: the mean cost is undefined (larger radius or smaller gap?)");
     }
-    e.cost = -sums.pair_sum / static_cast<double>(sums.pairs);
+    e.cost = -sums.pair_sum / sums.weight_sum;
     e.entropy = -std::log(-e.cost);
   }
   e.radius = radius_;

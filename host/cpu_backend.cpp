@@ -38,12 +38,33 @@ class CpuBackend final : public CostBackend {
     const double s2 = 2 * params.sigma * params.sigma;
     const double r2 = params.radius * params.radius;
     KernelSums sums;
+    std::vector<double> point_sum, point_weight;  // per_point: each point's partners
+    if (params.per_point) {
+      point_sum.assign(cloud.size(), 0.0);
+      point_weight.assign(cloud.size(), 0.0);
+    }
     for (std::size_t n = 0; n < candidates.size(); ++n) {
       const std::uint32_t i = candidates.first[n], j = candidates.second[n];
       const Eigen::Vector3d d = cloud.p_G[i] - cloud.p_G[j];
-      if (d.squaredNorm() > r2 || scan_gap(cloud, i, j) < params.min_scan_gap) continue;
-      sums.pair_sum += gaussian(d, cloud.cov[i], cloud.cov[j], s2);
+      const double d2 = d.squaredNorm();
+      if (d2 > r2 || scan_gap(cloud, i, j) < params.min_scan_gap) continue;
+      const double w = params.taper ? (1 - d2 / r2) * (1 - d2 / r2) : 1.0;
+      const double g = w * gaussian(d, cloud.cov[i], cloud.cov[j], s2);
       ++sums.pairs;
+      if (params.per_point) {
+        point_sum[i] += g;
+        point_sum[j] += g;
+        point_weight[i] += w;
+        point_weight[j] += w;
+      } else {
+        sums.pair_sum += g;
+        sums.weight_sum += w;
+      }
+    }
+    for (std::size_t i = 0; params.per_point && i < cloud.size(); ++i) {
+      if (!(point_weight[i] > 0)) continue;
+      sums.pair_sum += point_sum[i] / point_weight[i];
+      sums.weight_sum += 1;
     }
     for (std::size_t i = 0; params.min_scan_gap == 0 && i < cloud.size(); ++i) {
       sums.self_sum += gaussian(Eigen::Vector3d::Zero(), cloud.cov[i], cloud.cov[i], s2);

@@ -25,35 +25,49 @@ inline REAL gaussian(REAL dx, REAL dy, REAL dz, __global const REAL* A, __global
 
 inline uint scan_gap(const uint a, const uint b) { return a > b ? a - b : b - a; }
 
-// Fixed-shape tree reduction in local memory: deterministic for a given WG.
-inline void reduce_group(__local REAL* sums, __local uint* counts, REAL sum, uint count,
-                         __global REAL* partial_sums, __global uint* partial_counts) {
+// Fixed-shape tree reduction in local memory of a (sum, weight, count) triple: deterministic for
+// a given WG. Group g writes element g of each output.
+inline void reduce_group(__local REAL* sums, __local REAL* weights, __local uint* counts, REAL sum,
+                         REAL weight, uint count, __global REAL* partial_sums,
+                         __global REAL* partial_weights, __global uint* partial_counts) {
   const uint lid = get_local_id(0);
   sums[lid] = sum;
+  weights[lid] = weight;
   counts[lid] = count;
   barrier(CLK_LOCAL_MEM_FENCE);
   for (uint stride = WG / 2; stride > 0; stride >>= 1) {
     if (lid < stride) {
       sums[lid] += sums[lid + stride];
+      weights[lid] += weights[lid + stride];
       counts[lid] += counts[lid + stride];
     }
     barrier(CLK_LOCAL_MEM_FENCE);
   }
   if (lid == 0) {
-    partial_sums[get_group_id(0)] = sums[0];
-    partial_counts[get_group_id(0)] = counts[0];
+    const uint g = get_group_id(0);
+    partial_sums[g] = sums[0];
+    partial_weights[g] = weights[0];
+    partial_counts[g] = counts[0];
   }
+}
+
+// The tapered cutoff's weight, (1 - d^2 / r^2)^2: 1 at d = 0, and it and its slope reach 0 at r,
+// so pairs enter and leave the sum smoothly (a hard cutoff makes the cost a staircase).
+inline REAL taper_weight(const REAL d2, const REAL inv_r2) {
+  const REAL u = 1 - d2 * inv_r2;
+  return u * u;
 }
 
 __kernel __attribute__((reqd_work_group_size(WG, 1, 1))) void pair_sum(
     __global const REAL* p, __global const REAL* cov, __global const uint* scan,
     __global const uint* first, __global const uint* second, const uint n_pairs, const REAL r2,
-    const REAL s2, const uint min_gap,
-    __global REAL* partial_sums, __global uint* partial_counts) {
-  __local REAL sums[WG];
+    const REAL s2, const uint min_gap, const int taper, __global REAL* partial_sums,
+    __global REAL* partial_weights, __global uint* partial_counts) {
+  __local REAL sums[WG], weights[WG];
   __local uint counts[WG];
   const uint base = get_group_id(0) * (WG * ITEMS) + get_local_id(0);
-  REAL sum = 0;
+  const REAL inv_r2 = 1 / r2;
+  REAL sum = 0, weight = 0;
   uint count = 0;
   for (uint k = 0; k < ITEMS; ++k) {
     const uint n = base + k * WG;
@@ -62,19 +76,23 @@ __kernel __attribute__((reqd_work_group_size(WG, 1, 1))) void pair_sum(
       const REAL dx = p[3 * i] - p[3 * j];
       const REAL dy = p[3 * i + 1] - p[3 * j + 1];
       const REAL dz = p[3 * i + 2] - p[3 * j + 2];
-      if (dx * dx + dy * dy + dz * dz <= r2 && scan_gap(scan[i], scan[j]) >= min_gap) {
-        sum += gaussian(dx, dy, dz, cov + 6 * i, cov + 6 * j, s2);
+      const REAL d2 = dx * dx + dy * dy + dz * dz;
+      if (d2 <= r2 && scan_gap(scan[i], scan[j]) >= min_gap) {
+        const REAL w = taper ? taper_weight(d2, inv_r2) : 1;
+        sum += w * gaussian(dx, dy, dz, cov + 6 * i, cov + 6 * j, s2);
+        weight += w;
         ++count;
       }
     }
   }
-  reduce_group(sums, counts, sum, count, partial_sums, partial_counts);
+  reduce_group(sums, weights, counts, sum, weight, count, partial_sums, partial_weights,
+               partial_counts);
 }
 
 __kernel __attribute__((reqd_work_group_size(WG, 1, 1))) void self_sum(
     __global const REAL* cov, const uint n_points, const REAL s2, __global REAL* partial_sums,
-    __global uint* partial_counts) {
-  __local REAL sums[WG];
+    __global REAL* partial_weights, __global uint* partial_counts) {
+  __local REAL sums[WG], weights[WG];
   __local uint counts[WG];
   const uint base = get_group_id(0) * (WG * ITEMS) + get_local_id(0);
   REAL sum = 0;
@@ -86,5 +104,6 @@ __kernel __attribute__((reqd_work_group_size(WG, 1, 1))) void self_sum(
       ++count;
     }
   }
-  reduce_group(sums, counts, sum, count, partial_sums, partial_counts);
+  reduce_group(sums, weights, counts, sum, count, count, partial_sums, partial_weights,
+               partial_counts);
 }

@@ -12,12 +12,13 @@ using namespace rqecal;
 namespace {
 
 struct Brute {
-  double pair_sum = 0, self_sum = 0;
+  double pair_sum = 0, self_sum = 0, weight_sum = 0;
   std::uint64_t pairs = 0;
 };
 
 // Every i <= j with the textbook Gaussian: Eigen's inverse and determinant.
-Brute brute_force(const WorldCloud& cloud, double r, double sigma, std::uint32_t min_gap = 0) {
+Brute brute_force(const WorldCloud& cloud, double r, double sigma, std::uint32_t min_gap = 0,
+                  bool taper = false) {
   auto full = [](const SymMat3& c) {
     Eigen::Matrix3d S;
     S << c[0], c[1], c[2], c[1], c[3], c[4], c[2], c[4], c[5];
@@ -39,7 +40,9 @@ Brute brute_force(const WorldCloud& cloud, double r, double sigma, std::uint32_t
       if (i == j) {
         b.self_sum += N;
       } else {
-        b.pair_sum += N;
+        const double w = taper ? std::pow(1 - (d.norm() / r) * (d.norm() / r), 2) : 1.0;
+        b.pair_sum += w * N;
+        b.weight_sum += w;
         ++b.pairs;
       }
     }
@@ -138,6 +141,73 @@ TEST_P(Backends, ScanGapKeepsOnlyPairsOfDistantScans) {
   EXPECT_GT(want.pairs, 100u);
   EXPECT_NEAR(got.pair_sum, want.pair_sum, 1e-11 * want.pair_sum);
   EXPECT_EQ(got.self_sum, 0.0);
+}
+
+TEST_P(Backends, TaperWeightsEachPairAndSumsTheWeights) {
+  const WorldCloud cloud = random_cloud(1500, true, 7);
+  PairList pairs;
+  radius_pairs(cloud.p_G, 0.1, &pairs);
+  const KernelSums got = backend()->sum(cloud, pairs, {0.1, 0.03, 3, true});
+  const Brute want = brute_force(cloud, 0.1, 0.03, 3, true);
+  const Brute hard = brute_force(cloud, 0.1, 0.03, 3);
+  EXPECT_EQ(got.pairs, want.pairs);
+  EXPECT_NEAR(got.pair_sum, want.pair_sum, 1e-11 * want.pair_sum);
+  EXPECT_NEAR(got.weight_sum, want.weight_sum, 1e-11 * want.weight_sum);
+  EXPECT_LT(want.weight_sum, 0.9 * static_cast<double>(want.pairs));  // weights are below 1
+  EXPECT_LT(want.pair_sum, hard.pair_sum);
+  const KernelSums untapered = backend()->sum(cloud, pairs, {0.1, 0.03, 3});
+  EXPECT_EQ(untapered.weight_sum, static_cast<double>(untapered.pairs));
+}
+
+// Each point's weighted mean over its partners, averaged over points with a partner, by brute force.
+double brute_point_mean(const WorldCloud& cloud, double r, double sigma, std::uint32_t min_gap,
+                        bool taper, std::size_t* used) {
+  double total = 0;
+  *used = 0;
+  for (std::size_t i = 0; i < cloud.size(); ++i) {
+    double sum = 0, weight = 0;
+    for (std::size_t j = 0; j < cloud.size(); ++j) {
+      const Eigen::Vector3d d = cloud.p_G[i] - cloud.p_G[j];
+      const auto gap =
+          std::abs(static_cast<long>(cloud.scan[i]) - static_cast<long>(cloud.scan[j]));
+      if (j == i || d.norm() > r || gap < static_cast<long>(min_gap)) continue;
+      WorldCloud two;
+      two.p_G = {cloud.p_G[i], cloud.p_G[j]};
+      two.cov = {cloud.cov[i], cloud.cov[j]};
+      two.scan = {0, 1};
+      const double w = taper ? std::pow(1 - (d.norm() / r) * (d.norm() / r), 2) : 1.0;
+      sum += w * brute_force(two, r, sigma, 1).pair_sum;
+      weight += w;
+    }
+    if (weight > 0) {
+      total += sum / weight;
+      ++*used;
+    }
+  }
+  return total;
+}
+
+TEST(Cost, PointMeanMatchesBruteForce) {
+  WorldCloud cloud = random_cloud(600, true, 8);
+  for (auto& p : cloud.p_G) p = 0.6 * p;  // dense enough that most points have partners
+  for (const bool taper : {false, true}) {
+    std::size_t used = 0;
+    const double want = brute_point_mean(cloud, 0.1, 0.03, 3, taper, &used);
+    ASSERT_GT(used, 300u);
+    const KernelParams params{0.1, 0.03, 3, taper, true};
+    PairList pairs;
+    radius_pairs(cloud.p_G, 0.1, &pairs);
+    const KernelSums cpu = make_cpu_backend()->sum(cloud, pairs, params);
+    EXPECT_NEAR(cpu.pair_sum, want, 1e-11 * want);
+    EXPECT_EQ(cpu.weight_sum, static_cast<double>(used));
+    auto opencl = make_opencl_backend();
+    const KernelSums grid = opencl->grid_sum(cloud, params);
+    EXPECT_NEAR(grid.pair_sum, want, 1e-11 * want);
+    EXPECT_EQ(grid.weight_sum, static_cast<double>(used));
+    EXPECT_EQ(grid.pairs, cpu.pairs);
+    EXPECT_THROW(opencl->sum(cloud, pairs, params), Error);  // needs the device grid
+  }
+  EXPECT_EQ(cost_kind_from_name("point-mean"), CostKind::kPointMean);
 }
 
 TEST_P(Backends, SinglePointKnownAnswer) {
@@ -243,6 +313,12 @@ TEST(OpenCl, DeviceGridMatchesBruteForce) {
     EXPECT_EQ(gapped.pairs, want_gapped.pairs);
     EXPECT_NEAR(gapped.pair_sum, want_gapped.pair_sum, 1e-11 * want_gapped.pair_sum);
     EXPECT_EQ(gapped.self_sum, 0.0);
+    EXPECT_EQ(gapped.weight_sum, static_cast<double>(gapped.pairs));
+    const KernelSums tapered = backend->grid_sum(cloud, {0.2, 0.04, 2, true});
+    const Brute want_tapered = brute_force(cloud, 0.2, 0.04, 2, true);
+    EXPECT_EQ(tapered.pairs, want_tapered.pairs);
+    EXPECT_NEAR(tapered.pair_sum, want_tapered.pair_sum, 1e-11 * want_tapered.pair_sum);
+    EXPECT_NEAR(tapered.weight_sum, want_tapered.weight_sum, 1e-11 * want_tapered.weight_sum);
   }
   EXPECT_THROW(make_cpu_backend()->grid_sum(WorldCloud{}, {0.1, 0.1}), Error);
 }

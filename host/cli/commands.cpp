@@ -76,7 +76,8 @@ json calibration_json(const Calibration& c) {
 
 // Flags shared by `cost` and `calibrate`.
 struct CostFlags {
-  std::string poses, scans, backend = "opencl", device, neighbours = "grid", cost = "paper";
+  std::string poses, scans, backend = "opencl", device, neighbours = "grid", cost = "paper",
+                           cutoff = "hard";
   CostOptions options;
   double pose_sigma_rot_deg = 0;
   double smooth_poses = 0;
@@ -90,11 +91,17 @@ struct CostFlags {
         ->required();
     cmd->add_option("--cost", cost,
                     "paper: the paper's sum over all pairs i <= j; mean: the mean Gaussian over "
-                    "pairs from scans --min-scan-gap or more apart (no density bias, docs/cost.md)")
-        ->check(CLI::IsMember({"paper", "mean"}))
+                    "pairs from scans --min-scan-gap or more apart (no density bias); "
+                    "point-mean: each point's mean over its partners, averaged (docs/cost.md)")
+        ->check(CLI::IsMember({"paper", "mean", "point-mean"}))
         ->capture_default_str();
     cmd->add_option("--min-scan-gap", options.min_scan_gap,
-                    "With --cost mean: pairs only between scans at least this many scans apart")
+                    "With the mean costs: pairs only between scans at least this many scans apart")
+        ->capture_default_str();
+    cmd->add_option("--cutoff", cutoff,
+                    "hard: pairs count fully up to the radius; taper: weighted by "
+                    "(1 - d^2/r^2)^2, so the cost has no steps as pairs cross the radius")
+        ->check(CLI::IsMember({"hard", "taper"}))
         ->capture_default_str();
     cmd->add_option("--sigma", options.sigma, "Kernel standard deviation, m")
         ->capture_default_str();
@@ -129,6 +136,7 @@ struct CostFlags {
     o.pose_sigma_rot = deg2rad(pose_sigma_rot_deg);
     o.device_grid = neighbours == "grid";
     o.kind = cost_kind_from_name(cost);
+    o.taper = cutoff == "taper";
     std::string why;
     if (!o.IsValid(&why)) throw Error(why);
     return o;

@@ -211,6 +211,7 @@ class OpenClBackend final : public CostBackend {
       pair_kernel_ = cl::Kernel(rt_->program, "pair_sum");
       self_kernel_ = cl::Kernel(rt_->program, "self_sum");
       grid_kernel_ = cl::Kernel(rt_->program, "grid_sum");
+      point_mean_kernel_ = cl::Kernel(rt_->program, "grid_point_mean");
       device_name_ = rt_->device.getInfo<CL_DEVICE_NAME>();
     } catch (const cl::Error& e) {
       fail(e);
@@ -250,26 +251,37 @@ class OpenClBackend final : public CostBackend {
       const std::size_t groups = (cloud.size() + wg_ - 1) / wg_;
       reserve(&partial_sums_, &partial_sums_capacity_, groups * sizeof(double), CL_MEM_WRITE_ONLY);
       reserve(&partial_self_, &partial_self_capacity_, groups * sizeof(double), CL_MEM_WRITE_ONLY);
+      reserve(&partial_weights_, &partial_weights_capacity_, 2 * groups * sizeof(double),
+              CL_MEM_WRITE_ONLY);
       reserve(&partial_counts_, &partial_counts_capacity_, 2 * groups * sizeof(cl_uint),
               CL_MEM_WRITE_ONLY);
-      cl::Kernel& k = grid_kernel_;
+      cl::Kernel& k = params.per_point ? point_mean_kernel_ : grid_kernel_;
       set_args(k, points_, covariances_, scans_, cell_keys_, cell_start_, point_cell_, n_points,
                n_cells, params.radius * params.radius, 2 * params.sigma * params.sigma,
                static_cast<cl_uint>(params.min_scan_gap), static_cast<cl_int>(grid_.isotropic),
-               partial_sums_, partial_counts_, partial_self_);
+               static_cast<cl_int>(params.taper), partial_sums_, partial_weights_,
+               partial_counts_);
+      if (!params.per_point) k.setArg(16, partial_self_);
       auto& q = rt_->queue;
       q.enqueueNDRangeKernel(k, cl::NullRange, cl::NDRange(groups * wg_), cl::NDRange(wg_));
-      host_sums_.resize(2 * groups);
-      host_counts_.resize(2 * groups);
+      host_sums_.resize(3 * groups);
+      host_counts_.resize(groups);
       q.enqueueReadBuffer(partial_sums_, CL_FALSE, 0, groups * sizeof(double), host_sums_.data());
       q.enqueueReadBuffer(partial_self_, CL_FALSE, 0, groups * sizeof(double),
                           host_sums_.data() + groups);
+      q.enqueueReadBuffer(partial_weights_, CL_FALSE, 0, groups * sizeof(double),
+                          host_sums_.data() + 2 * groups);
       q.enqueueReadBuffer(partial_counts_, CL_TRUE, 0, groups * sizeof(cl_uint),
                           host_counts_.data());
       for (std::size_t g = 0; g < groups; ++g) {  // fixed order: deterministic
         sums.pair_sum += host_sums_[g];
         sums.self_sum += host_sums_[groups + g];
+        sums.weight_sum += host_sums_[2 * groups + g];
         sums.pairs += host_counts_[g];
+      }
+      if (params.per_point) {  // each pair was met from both ends; no self terms
+        sums.pairs /= 2;
+        sums.self_sum = 0;
       }
     } catch (const cl::Error& e) {
       fail(e);
@@ -285,6 +297,9 @@ class OpenClBackend final : public CostBackend {
       throw Error("OpenCL: too many points or pairs for one evaluation");
     }
     cloud.check_consistent();
+    if (params.per_point) {
+      throw Error("OpenCL: the per-point mean needs the device grid, not a pair list");
+    }
     KernelSums sums;
     if (cloud.size() == 0) return sums;
     try {
@@ -297,15 +312,18 @@ class OpenClBackend final : public CostBackend {
         ensure_partials(groups);
         set_args(pair_kernel_, points_, covariances_, scans_, first_, second_, n_pairs,
                  params.radius * params.radius, s2, static_cast<cl_uint>(params.min_scan_gap),
-                 partial_sums_, partial_counts_);
-        run(pair_kernel_, groups, &sums.pair_sum, &sums.pairs);
+                 static_cast<cl_int>(params.taper), partial_sums_, partial_weights_,
+                 partial_counts_);
+        run(pair_kernel_, groups, &sums.pair_sum, &sums.weight_sum, &sums.pairs);
       }
       if (params.min_scan_gap > 0) return sums;  // no self terms
       const std::size_t groups = group_count(n_points);
       ensure_partials(groups);
-      set_args(self_kernel_, covariances_, n_points, s2, partial_sums_, partial_counts_);
+      set_args(self_kernel_, covariances_, n_points, s2, partial_sums_, partial_weights_,
+               partial_counts_);
+      double weight = 0;
       std::uint64_t points = 0;
-      run(self_kernel_, groups, &sums.self_sum, &points);
+      run(self_kernel_, groups, &sums.self_sum, &weight, &points);
     } catch (const cl::Error& e) {
       fail(e);
     }
@@ -353,37 +371,45 @@ class OpenClBackend final : public CostBackend {
 
   void ensure_partials(std::size_t groups) {
     reserve(&partial_sums_, &partial_sums_capacity_, groups * sizeof(double), CL_MEM_WRITE_ONLY);
+    reserve(&partial_weights_, &partial_weights_capacity_, groups * sizeof(double),
+            CL_MEM_WRITE_ONLY);
     reserve(&partial_counts_, &partial_counts_capacity_, groups * sizeof(cl_uint),
             CL_MEM_WRITE_ONLY);
   }
 
-  void run(cl::Kernel& kernel, std::size_t groups, double* sum, std::uint64_t* count) {
+  void run(cl::Kernel& kernel, std::size_t groups, double* sum, double* weight,
+           std::uint64_t* count) {
     rt_->queue.enqueueNDRangeKernel(kernel, cl::NullRange, cl::NDRange(groups * wg_),
                                     cl::NDRange(wg_));
-    host_sums_.resize(groups);
+    host_sums_.resize(2 * groups);
     host_counts_.resize(groups);
     rt_->queue.enqueueReadBuffer(partial_sums_, CL_FALSE, 0, groups * sizeof(double),
                                  host_sums_.data());
+    rt_->queue.enqueueReadBuffer(partial_weights_, CL_FALSE, 0, groups * sizeof(double),
+                                 host_sums_.data() + groups);
     rt_->queue.enqueueReadBuffer(partial_counts_, CL_TRUE, 0, groups * sizeof(cl_uint),
                                  host_counts_.data());
-    double s = 0;
+    double s = 0, w = 0;
     std::uint64_t c = 0;
     for (std::size_t g = 0; g < groups; ++g) {  // fixed order: deterministic
       s += host_sums_[g];
+      w += host_sums_[groups + g];
       c += host_counts_[g];
     }
     *sum = s;
+    *weight = w;
     *count = c;
   }
 
   int wg_;
   std::shared_ptr<Runtime> rt_;
-  cl::Kernel pair_kernel_, self_kernel_, grid_kernel_;
+  cl::Kernel pair_kernel_, self_kernel_, grid_kernel_, point_mean_kernel_;
   std::string device_name_;
   cl::Buffer points_, covariances_, first_, second_, partial_sums_, partial_counts_;
-  cl::Buffer scans_, cell_keys_, cell_start_, point_cell_, partial_self_;
+  cl::Buffer scans_, cell_keys_, cell_start_, point_cell_, partial_self_, partial_weights_;
   std::size_t scans_capacity_ = 0, cell_keys_capacity_ = 0, cell_start_capacity_ = 0,
-              point_cell_capacity_ = 0, partial_self_capacity_ = 0;
+              point_cell_capacity_ = 0, partial_self_capacity_ = 0,
+              partial_weights_capacity_ = 0;
   CellGrid grid_;
   std::size_t points_capacity_ = 0, covariances_capacity_ = 0, first_capacity_ = 0,
               second_capacity_ = 0, partial_sums_capacity_ = 0, partial_counts_capacity_ = 0;

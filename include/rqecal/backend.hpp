@@ -11,17 +11,25 @@
 namespace rqecal {
 
 // What a backend sums: pairs within `radius`, Gaussians of width `sigma`, and only pairs whose
-// scans are at least `min_scan_gap` apart (0 keeps every pair and adds the self terms).
+// scans are at least `min_scan_gap` apart (0 keeps every pair and adds the self terms). With
+// `taper`, each pair's Gaussian is weighted by w = (1 - d^2 / r^2)^2, which falls smoothly to 0 at
+// the radius, so that the sum does not jump as pairs cross it.
 struct KernelParams {
   double radius = 0;  // m
   double sigma = 0;   // m
   std::uint32_t min_scan_gap = 0;
+  bool taper = false;
+  // Per-point mean: each point's weighted mean of its partners' Gaussians, summed over points.
+  bool per_point = false;
 };
 
 struct KernelSums {
-  double pair_sum = 0;      // sum over counted pairs i < j of N(x_i - x_j; S_ij)
+  double pair_sum = 0;      // sum over counted pairs i < j of w_ij N(x_i - x_j; S_ij)
   double self_sum = 0;      // sum over points of N(0; S_ii); 0 when min_scan_gap > 0
+  double weight_sum = 0;    // sum of w_ij over counted pairs (= pairs without a taper)
   std::uint64_t pairs = 0;  // counted pairs: |x_i - x_j| <= radius, scans min_scan_gap apart
+  // With per_point, pair_sum is the sum of the points' means and weight_sum the number of points
+  // with a partner.
 };
 
 class CostBackend {
@@ -29,7 +37,7 @@ class CostBackend {
   virtual ~CostBackend() = default;
   virtual std::string name() const = 0;
   virtual std::string device() const = 0;
-  // S_ij = Sigma_i + Sigma_j + 2 sigma^2 I,  N(d; S) = exp(-d^T S^-1 d / 2) / sqrt((2 pi)^3 det S).
+  // S_ij = Sigma_i + Sigma_j + 2 sigma^2 I, w_ij = 1 or the taper,  N(d; S) = exp(-d^T S^-1 d / 2) / sqrt((2 pi)^3 det S).
   // Candidates farther apart than `radius` are skipped, so a list built with a skin is exact.
   virtual KernelSums sum(const WorldCloud& cloud, const PairList& candidates,
                          const KernelParams& params) = 0;

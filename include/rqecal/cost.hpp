@@ -6,6 +6,9 @@
 //   mean:  cost = -(sum of N over the pairs within r whose scans are >= min_scan_gap apart) /
 //          (their number); entropy H = -log(-cost). The mean takes away the sum's reward for
 //          point density, which biases the paper's minimum (docs/cost.md).
+//   point-mean: cost = -(mean over points with a partner of each point's mean N over its
+//          partners, the pairs of mean), so that densely sampled points do not outweigh the rest.
+//   With taper, every N is weighted by w = (1 - d^2 / r^2)^2 and the means are weighted means.
 #include <memory>
 #include <string>
 
@@ -17,9 +20,9 @@
 
 namespace rqecal {
 
-enum class CostKind { kPaper, kMean };
+enum class CostKind { kPaper, kMean, kPointMean };
 
-// "paper" or "mean"; throws rqecal::Error otherwise.
+// "paper", "mean" or "point-mean"; throws rqecal::Error otherwise.
 CostKind cost_kind_from_name(const std::string& name);
 const char* cost_kind_name(CostKind kind);
 
@@ -31,6 +34,9 @@ struct CostOptions {
   double radius_stddevs = 3;  // derived r = radius_stddevs * largest pair-kernel std deviation
   double pose_sigma_pos = 0;  // pose position std deviation, egomotion units
   double pose_sigma_rot = 0;  // pose rotation std deviation, radians
+  // Weight each pair by (1 - d^2 / r^2)^2 (mean: a weighted mean), so the cost is smooth where
+  // pairs cross the radius instead of a staircase.
+  bool taper = false;
   // Where the neighbour pairs come from: true lets a backend that can (OpenCL) search them on the
   // device with a uniform grid; false, or a backend that cannot, uses the host's FLANN pair list.
   bool device_grid = true;
