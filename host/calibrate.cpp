@@ -249,7 +249,8 @@ CalibrationReport calibrate_coarse_to_fine(
     CostOptions o = cost_options;
     o.sigma = stages[s].sigma;
     o.radius = stages[s].radius;
-    CostFunction cost(log, trajectory, o, make_backend());
+    const LidarLog thinned = stages[s].stride > 1 ? log.thinned(stages[s].stride) : LidarLog{};
+    CostFunction cost(stages[s].stride > 1 ? thinned : log, trajectory, o, make_backend());
     const CalibrationReport r = calibrate(cost, stage_options);
     total.add_effort(r);
     if (s + 1 == stages.size()) {

@@ -28,7 +28,7 @@ Eigen::Matrix<double, 3, 6> point_jacobian(const Eigen::Matrix3d& R_k, const Eig
 }
 
 void project(const LidarLog& log, const Trajectory& trajectory, const Calibration& calib,
-             const Matrix6d& Q, WorldCloud* cloud) {
+             const Matrix6d& Q, WorldCloud* cloud, double range_sigma) {
   cloud->p_G.clear();
   cloud->cov.clear();
   cloud->scan.clear();
@@ -37,6 +37,7 @@ void project(const LidarLog& log, const Trajectory& trajectory, const Calibratio
   const Eigen::Matrix3d R_C_L = calib.R_C_L();
   const Eigen::Vector3d t_C_L = calib.t_C_L();
   const bool has_covariance = !Q.isZero(0);
+  const double range_var = range_sigma * range_sigma;
   for (std::size_t k = 0; k < log.num_scans(); ++k) {
     Eigen::Quaterniond q_G_C;
     Eigen::Vector3d t_G_C;
@@ -52,9 +53,17 @@ void project(const LidarLog& log, const Trajectory& trajectory, const Calibratio
       cloud->p_G.push_back(origin + R_k * q);
       cloud->scan.push_back(static_cast<std::uint32_t>(k));
       SymMat3 c{0, 0, 0, 0, 0, 0};
-      if (has_covariance) {
-        const Eigen::Matrix<double, 3, 6> J = point_jacobian(R_k, q, calib.scale);
-        const Eigen::Matrix3d S = J * Q * J.transpose();
+      if (has_covariance || range_var > 0) {
+        Eigen::Matrix3d S = Eigen::Matrix3d::Zero();
+        if (has_covariance) {
+          const Eigen::Matrix<double, 3, 6> J = point_jacobian(R_k, q, calib.scale);
+          S = J * Q * J.transpose();
+        }
+        const double range = log.points_L[n].norm();
+        if (range_var > 0 && range > 0) {
+          const Eigen::Vector3d b = R_k * (R_C_L * log.points_L[n]) / range;
+          S += range_var * b * b.transpose();
+        }
         c = {S(0, 0), S(0, 1), S(0, 2), S(1, 1), S(1, 2), S(2, 2)};
       }
       cloud->cov.push_back(c);

@@ -43,6 +43,9 @@ bool CostOptions::IsValid(std::string* why) const {
   if (!(pose_sigma_rot >= 0) || !std::isfinite(pose_sigma_rot)) {
     return bad("pose_sigma_rot must not be negative");
   }
+  if (!(range_sigma >= 0) || !std::isfinite(range_sigma)) {
+    return bad("range_sigma must not be negative");
+  }
   return true;
 }
 
@@ -86,10 +89,10 @@ double largest_eigenvalue(const SymMat3& c) {
 
 double CostFunction::resolve_radius(const Calibration& reference) {
   if (options_.radius > 0) return radius_ = options_.radius;
-  project(log_, trajectory_, reference, Q_, &cloud_);
+  project(log_, trajectory_, reference, Q_, &cloud_, options_.range_sigma);
   require_overlap(cloud_, log_, trajectory_, reference);
   double lambda = 0;
-  if (!Q_.isZero(0)) {
+  if (!Q_.isZero(0) || options_.range_sigma > 0) {
     for (const SymMat3& c : cloud_.cov) lambda = std::max(lambda, largest_eigenvalue(c));
   }
   const double s2 = options_.sigma * options_.sigma;
@@ -127,7 +130,7 @@ KernelParams CostFunction::kernel_params() const {
 CostEvaluation CostFunction::evaluate(const Calibration& calib) {
   if (radius_ == 0) resolve_radius(calib);
   const auto start = std::chrono::steady_clock::now();
-  project(log_, trajectory_, calib, Q_, &cloud_);
+  project(log_, trajectory_, calib, Q_, &cloud_, options_.range_sigma);
   require_overlap(cloud_, log_, trajectory_, calib);
   KernelSums sums;
   if (options_.device_grid && backend_->has_device_grid()) {

@@ -2,6 +2,8 @@
 
 #include <cmath>
 
+#include "rqecal/error.hpp"
+
 namespace rqecal {
 
 bool LaserScan::is_return(double range) const {
@@ -23,6 +25,19 @@ void LidarLog::add(double stamp, const std::vector<Eigen::Vector3d>& points) {
   stamps.push_back(stamp);
   points_L.insert(points_L.end(), points.begin(), points.end());
   scan_begin.push_back(points_L.size());
+}
+
+LidarLog LidarLog::thinned(std::size_t stride) const {
+  if (stride == 0) throw Error("thinning stride must be at least 1");
+  LidarLog out;
+  out.stamps = stamps;
+  for (std::size_t k = 0; k < num_scans(); ++k) {
+    for (std::size_t i = scan_begin[k]; i < scan_begin[k + 1]; i += stride) {
+      out.points_L.push_back(points_L[i]);
+    }
+    out.scan_begin.push_back(out.points_L.size());
+  }
+  return out;
 }
 
 }  // namespace rqecal

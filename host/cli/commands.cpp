@@ -63,6 +63,30 @@ Calibration parse_calibration(const std::string& flag, const std::string& text,
   return Calibration::from_array(v);
 }
 
+// "sigma:radius[:stride]" of --schedule.
+KernelStage parse_stage(const std::string& item) {
+  const std::string bad = "--schedule: expected sigma:radius[:stride] (m, m, a whole number of "
+                          "returns), positive, got '" + item + "'";
+  std::vector<std::string> fields;
+  std::stringstream in(item);
+  for (std::string f; std::getline(in, f, ':');) fields.push_back(f);
+  if (fields.size() != 2 && fields.size() != 3) throw Error(bad);
+  double v[3] = {0, 0, 1};
+  for (std::size_t i = 0; i < fields.size(); ++i) {
+    std::size_t used = 0;
+    try {
+      v[i] = std::stod(fields[i], &used);
+    } catch (const std::exception&) {
+      used = 0;
+    }
+    if (used == 0 || used != fields[i].size() || !std::isfinite(v[i]) || !(v[i] > 0)) {
+      throw Error(bad);
+    }
+  }
+  if (v[2] != std::floor(v[2]) || v[2] > 1e6) throw Error(bad);
+  return {v[0], v[1], static_cast<std::size_t>(v[2])};
+}
+
 json calibration_json(const Calibration& c) {
   return {{"x", c.x},
           {"y", c.y},
@@ -113,6 +137,10 @@ struct CostFlags {
         ->capture_default_str();
     cmd->add_option("--pose-sigma-rot-deg", pose_sigma_rot_deg,
                     "Pose rotation standard deviation, degrees")
+        ->capture_default_str();
+    cmd->add_option("--range-sigma", options.range_sigma,
+                    "Lidar range noise std deviation, m, added to each point's covariance along "
+                    "its beam")
         ->capture_default_str();
     cmd->add_option("--smooth-poses", smooth_poses,
                     "Smooth the poses first: local quadratic fit in a Gaussian window of this "
@@ -267,7 +295,8 @@ void add_calibrate_command(CLI::App& app) {
                   "evaluation)");
   cmd->add_option("--schedule", a->schedule,
                   "Coarse kernels searched first, each from the previous result: "
-                  "sigma:radius,... in m, e.g. 0.2:0.6,0.1:0.3 (then --sigma/--radius)");
+                  "sigma:radius[:stride],... in m, e.g. 0.2:0.6:4,0.1:0.3:2 (then "
+                  "--sigma/--radius); stride k keeps every k-th return of each scan");
   cmd->add_flag("--quiet", a->quiet, "No progress on stderr");
   cmd->callback([=] {
     CalibrateOptions options = a->options;
@@ -293,21 +322,14 @@ void add_calibrate_command(CLI::App& app) {
     std::string why;
     if (!options.IsValid(&why)) throw Error(why);
     if (!a->out.empty()) check_writable(a->out);  // fail now, not after the search
-    const CostOptions cost_options = flags->cost_options();
-    const Trajectory trajectory = flags->load_poses();
-    const LidarLog log = load_scans(flags->scans);
     std::vector<KernelStage> stages;
     for (const std::string& item :
          a->schedule.empty() ? std::vector<std::string>{} : split_list(a->schedule)) {
-      KernelStage stage;
-      char tail = 0;
-      if (std::sscanf(item.c_str(), "%lf:%lf%c", &stage.sigma, &stage.radius, &tail) != 2 ||
-          !(stage.sigma > 0) || !(stage.radius > 0)) {
-        throw Error("--schedule: expected sigma:radius with positive numbers (m), got '" + item +
-                    "'");
-      }
-      stages.push_back(stage);
+      stages.push_back(parse_stage(item));
     }
+    const CostOptions cost_options = flags->cost_options();
+    const Trajectory trajectory = flags->load_poses();
+    const LidarLog log = load_scans(flags->scans);
     // The coarse stages only move the start of the final search.
     CalibrationReport coarse;
     CalibrateOptions final_options = options;
@@ -335,7 +357,9 @@ void add_calibrate_command(CLI::App& app) {
       r.add_effort(coarse);
     }
     json schedule = json::array();
-    for (const KernelStage& stage : stages) schedule.push_back({stage.sigma, stage.radius});
+    for (const KernelStage& stage : stages) {
+      schedule.push_back({stage.sigma, stage.radius, stage.stride});
+    }
 
     std::vector<std::string> fixed;
     for (int p = 0; p < kNumParams; ++p) {

@@ -70,8 +70,9 @@ CalibrationReport calibrate(CostFunction& cost, const CalibrateOptions& options)
 // One stage of a coarse-to-fine kernel schedule: a wide kernel first smooths away the local
 // minima of the fine one.
 struct KernelStage {
-  double sigma = 0;   // m
-  double radius = 0;  // m, 0: derived from sigma as in CostOptions
+  double sigma = 0;        // m
+  double radius = 0;       // m, 0: derived from sigma as in CostOptions
+  std::size_t stride = 1;  // use every stride-th return of each scan (LidarLog::thinned)
 };
 
 // A search per stage, each from the previous stage's result and inside the box around

@@ -38,8 +38,9 @@ Matrix6d pose_covariance(double sigma_pos, double sigma_rot);
 Eigen::Matrix<double, 3, 6> point_jacobian(const Eigen::Matrix3d& R_k, const Eigen::Vector3d& q,
                                            double scale);
 
-// Projects every scan whose pose can be interpolated; reuses the buffers of `cloud`.
+// Projects every scan whose pose can be interpolated; reuses the buffers of `cloud`. Each point's
+// covariance is J Q J^T, plus range_sigma^2 b b^T along its beam b (lidar range noise, m).
 void project(const LidarLog& log, const Trajectory& trajectory, const Calibration& calib,
-             const Matrix6d& Q, WorldCloud* cloud);
+             const Matrix6d& Q, WorldCloud* cloud, double range_sigma = 0);
 
 }  // namespace rqecal

@@ -34,6 +34,7 @@ struct CostOptions {
   double radius_stddevs = 3;  // derived r = radius_stddevs * largest pair-kernel std deviation
   double pose_sigma_pos = 0;  // pose position std deviation, egomotion units
   double pose_sigma_rot = 0;  // pose rotation std deviation, radians
+  double range_sigma = 0;     // lidar range noise std deviation, m, added along each beam
   // Weight each pair by (1 - d^2 / r^2)^2 (mean: a weighted mean), so the cost is smooth where
   // pairs cross the radius instead of a staircase.
   bool taper = false;

@@ -31,6 +31,9 @@ struct LidarLog {
   void add(const LaserScan& scan);
   // Appends a scan of points already in the lidar frame (3D lidars, simulators).
   void add(double stamp, const std::vector<Eigen::Vector3d>& points);
+  // Every `stride`-th return of each scan (1: a copy), for coarse stages where the kernel is
+  // wider than the gaps this leaves.
+  LidarLog thinned(std::size_t stride) const;
 };
 
 }  // namespace rqecal
