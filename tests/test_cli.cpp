@@ -160,6 +160,12 @@ TEST(Cli, UnknownOptionsAndNamesAreRejected) {
   r = run(base + "--out /nonexistent/dir/calib.json");
   EXPECT_NE(r.code, 0);
   EXPECT_NE(r.output.find("cannot write the output"), std::string::npos) << r.output;
+  for (const char* schedule : {"0.2", "0.2:0.6x", "0.2:0.6:2.5", "0.2:-1", "0.2:0.6:0", "a:b"}) {
+    r = run(base + "--schedule " + schedule);
+    EXPECT_NE(r.code, 0) << schedule;
+    EXPECT_NE(r.output.find("--schedule: expected sigma:radius[:stride]"), std::string::npos)
+        << schedule << ": " << r.output;
+  }
   r = run("frobnicate");
   EXPECT_NE(r.code, 0);
 }

@@ -111,6 +111,23 @@ TEST(Scans, BadInputNamesFileLineAndProblem) {
             std::string::npos);
 }
 
+TEST(Scans, ThinnedKeepsEveryKthReturnOfEachScan) {
+  LidarLog log;
+  std::vector<Eigen::Vector3d> a, b;
+  for (int i = 0; i < 7; ++i) a.emplace_back(i, 0, 0);
+  for (int i = 0; i < 3; ++i) b.emplace_back(0, i, 0);
+  log.add(1.0, a);
+  log.add(2.0, b);
+  const LidarLog t = log.thinned(3);
+  ASSERT_EQ(t.num_scans(), 2u);
+  EXPECT_EQ(t.stamps, log.stamps);
+  EXPECT_EQ(t.scan_begin, (std::vector<std::size_t>{0, 3, 4}));
+  EXPECT_EQ(t.points_L[2], Eigen::Vector3d(6, 0, 0));
+  EXPECT_EQ(t.points_L[3], Eigen::Vector3d(0, 0, 0));
+  EXPECT_EQ(log.thinned(1).points_L, log.points_L);
+  EXPECT_THROW(log.thinned(0), Error);
+}
+
 TEST(Writers, RoundTripAndLeaveNoTemporaryFile) {
   std::vector<Pose> poses(2);
   poses[1].stamp = 0.005;
