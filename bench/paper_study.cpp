@@ -39,7 +39,10 @@ int main(int argc, char** argv) {
   int seeds = 10;
   double duration = 20, beam_deg = 0.25, smooth = 0.2;
   double noise_pos = 0.05, noise_rot_deg = 1;
-  bool fix_scale = false, taper = false;
+  bool fix_scale = false;
+  std::string cutoff = "taper", schedule = "auto";
+  double sigma = 0.05, radius = 0;
+  std::string max_errors;
   app.add_option("--envs", envs, "Environments, comma-separated")->capture_default_str();
   app.add_option("--seeds", seeds, "Trajectories per environment (seeds 1..N)")
       ->capture_default_str();
@@ -53,10 +56,39 @@ int main(int argc, char** argv) {
       ->capture_default_str();
   app.add_option("--pose-noise-rot-deg", noise_rot_deg, "Simulated pose rotation noise, degrees")
       ->capture_default_str();
-  app.add_flag("--taper", taper, "Tapered cutoff (1 - d^2/r^2)^2");
+  app.add_option("--cutoff", cutoff, "hard or taper")->capture_default_str();
+  app.add_option("--schedule", schedule, "auto (coarse stages first, as rqecal calibrate) or none")
+      ->capture_default_str();
+  app.add_option("--sigma", sigma, "Kernel standard deviation, m")->capture_default_str();
+  app.add_option("--radius", radius, "Neighbour radius, m (0: 3 sqrt(2) sigma)")
+      ->capture_default_str();
   app.add_flag("--fix-scale", fix_scale, "Hold the scale at its truth (6-DoF)");
+  app.add_option("--max-errors", max_errors,
+                 "Fail (exit 1) when a run's error exceeds these: x,y,z,roll,pitch,yaw,scale in "
+                 "mm, deg, 1e-3 (the reduced study's ctest)");
   app.add_option("--out", out, "Output prefix (writes <out>.csv and <out>.md)")->required();
   CLI11_PARSE(app, argc, argv);
+  std::array<double, 7> bounds;
+  bounds.fill(INFINITY);
+  if (!max_errors.empty()) {
+    std::stringstream in(max_errors);
+    std::string item;
+    for (std::size_t c = 0; c < bounds.size(); ++c) {
+      if (!std::getline(in, item, ',')) {
+        std::fprintf(stderr, "--max-errors: expected 7 comma-separated numbers\n");
+        return 2;
+      }
+      try {
+        bounds[c] = std::stod(item);
+      } catch (const std::exception&) {
+        std::fprintf(stderr, "--max-errors: '%s' is not a number\n", item.c_str());
+        return 2;
+      }
+    }
+  }
+  const char* kColumns[] = {"x mm", "y mm", "z mm", "roll deg", "pitch deg", "yaw deg",
+                            "scale 1e-3"};
+  int over = 0;
 
   std::string csv =
       "env,seed,x_mm,y_mm,z_mm,roll_deg,pitch_deg,yaw_deg,scale_1e3,evaluations,"
@@ -84,19 +116,36 @@ int main(int argc, char** argv) {
       const Trajectory poses =
           smooth > 0 ? smooth_trajectory(log.trajectory(), smooth) : log.trajectory();
       CostOptions cost_options;
-      cost_options.sigma = 0.05;
-      cost_options.radius = 0.15;
+      cost_options.sigma = sigma;
+      cost_options.radius = radius;
       cost_options.kind = cost_kind_from_name(cost);
-      cost_options.taper = taper;
-      CostFunction cost_function(scans, poses, cost_options, make_opencl_backend());
+      cost_options.taper = cutoff == "taper";
       CalibrateOptions options;
       options.initial = log.initial;
       if (fix_scale) options.initial.scale = log.truth.scale;
       options.free[kScale] = !fix_scale;
-      const CalibrationReport r = calibrate(cost_function, options);
+      std::vector<KernelStage> stages;
+      if (schedule == "auto") stages = default_coarse_stages(sigma, radius);
+      stages.push_back({sigma, radius});
+      CalibrationReport r;
+      try {
+        r = calibrate_coarse_to_fine(scans, poses, cost_options, stages, options,
+                                     [] { return make_opencl_backend(); });
+      } catch (const std::exception& e) {
+        std::fprintf(stderr, "%s seed %d: %s\n", env.c_str(), seed, e.what());
+        return 1;
+      }
+      CostFunction cost_function(scans, poses, cost_options, make_opencl_backend());
       const double truth_cost = cost_function.evaluate(log.truth).cost;
       const auto e = errors(r.result, log.truth);
       runs.push_back(e);
+      for (std::size_t c = 0; c < e.size(); ++c) {
+        if (!(e[c] <= bounds[c])) {
+          std::fprintf(stderr, "%s seed %d: %s error %.4g exceeds the bound %.4g\n", env.c_str(),
+                       seed, kColumns[c], e[c], bounds[c]);
+          ++over;
+        }
+      }
       env_seconds += r.seconds;
       std::snprintf(buf, sizeof buf,
                     "%s,%d,%.3f,%.3f,%.3f,%.4f,%.4f,%.4f,%.4f,%d,%.2f,%.10g,%.10g\n", env.c_str(),
@@ -119,13 +168,15 @@ int main(int argc, char** argv) {
     md += row + buf;
   }
   std::snprintf(buf, sizeof buf,
-                "\nEach cell: rqecal mean (std) / the paper's mean absolute error. %s cost, "
-                "%s, %d seeds, %.0f s logs, %.2f° beams, pose smoothing %.2f s; %.0f s in all.\n",
-                cost.c_str(), fix_scale ? "scale held (6-DoF)" : "all seven parameters", seeds,
-                duration, beam_deg, smooth, total_seconds);
+                "\nEach cell: rqecal mean (std) / the paper's mean absolute error. %s cost, %s "
+                "cutoff, schedule %s, sigma %.3g m, %s, %d seeds, %.0f s logs, %.2f° beams, pose "
+                "noise %.3g m / %.3g°, pose smoothing %.2f s; %.0f s in all.\n",
+                cost.c_str(), cutoff.c_str(), schedule.c_str(), sigma,
+                fix_scale ? "scale held (6-DoF)" : "all seven parameters", seeds, duration,
+                beam_deg, noise_pos, noise_rot_deg, smooth, total_seconds);
   md += buf;
   write_text_file(out + ".csv", csv);
   write_text_file(out + ".md", md);
   std::printf("%s", md.c_str());
-  return 0;
+  return over > 0 ? 1 : 0;
 }

@@ -1,5 +1,6 @@
 #include "rqecal/calibrate.hpp"
 
+#include <algorithm>
 #include <chrono>
 #include <cmath>
 #include <cstdio>
@@ -168,6 +169,10 @@ CalibrationReport calibrate(CostFunction& cost, const CalibrateOptions& options)
     const double centre = box_centre[p] - search.initial[p];
     lower.push_back((centre - bounds[p]) / steps[p]);
     upper.push_back((centre + bounds[p]) / steps[p]);
+    // A start on the box's face (a previous stage's result) may lie outside it by rounding.
+    const double slack = 1e-9 * bounds[p] / steps[p];
+    if (lower.back() > 0 && lower.back() <= slack) lower.back() = 0;
+    if (upper.back() < 0 && upper.back() >= -slack) upper.back() = 0;
     if (!(lower.back() <= 0 && 0 <= upper.back())) {
       throw Error(std::string("the initial ") + param_name(p) + " lies outside the search box");
     }
@@ -192,7 +197,8 @@ CalibrationReport calibrate(CostFunction& cost, const CalibrateOptions& options)
     const auto best = search.best.to_array();
     for (unsigned k = 0; k < n; ++k) {
       const int p = search.free[k];
-      u[k] = (best[p] - search.initial[p]) / search.step[p];
+      // A previous stage may end on the box's face; rounding must not put the start outside.
+      u[k] = std::clamp((best[p] - search.initial[p]) / search.step[p], lower[k], upper[k]);
     }
     nlopt::opt opt(nlopt::LN_BOBYQA, n);
     opt.set_lower_bounds(lower);
@@ -237,6 +243,11 @@ CalibrationReport calibrate(CostFunction& cost, const CalibrateOptions& options)
 
 namespace rqecal {
 
+std::vector<KernelStage> default_coarse_stages(double sigma, double radius) {
+  const double r = radius > 0 ? radius : 3 * std::sqrt(2.0) * sigma;
+  return {{4 * sigma, 4 * r, 4, 0.05, true}, {2 * sigma, 2 * r, 2, 0.05, true}};
+}
+
 CalibrationReport calibrate_coarse_to_fine(
     const LidarLog& log, const Trajectory& trajectory, const CostOptions& cost_options,
     const std::vector<KernelStage>& stages, const CalibrateOptions& options,
@@ -251,7 +262,11 @@ CalibrationReport calibrate_coarse_to_fine(
     o.radius = stages[s].radius;
     const LidarLog thinned = stages[s].stride > 1 ? log.thinned(stages[s].stride) : LidarLog{};
     CostFunction cost(stages[s].stride > 1 ? thinned : log, trajectory, o, make_backend());
-    const CalibrationReport r = calibrate(cost, stage_options);
+    CalibrateOptions this_stage = stage_options;
+    if (stages[s].xtol > 0) this_stage.xtol = stages[s].xtol;
+    const bool others_free = std::count(this_stage.free.begin(), this_stage.free.end(), true) > 1;
+    if (stages[s].hold_z && others_free) this_stage.free[kZ] = false;
+    const CalibrationReport r = calibrate(cost, this_stage);
     total.add_effort(r);
     if (s + 1 == stages.size()) {
       const CostEvaluation at_initial = cost.evaluate(options.initial);

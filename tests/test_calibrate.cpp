@@ -122,6 +122,29 @@ TEST(Calibrate, CoarseToFineAddsUpItsStages) {
   EXPECT_THROW(calibrate_coarse_to_fine(scans, poses, cost_options, {}, options, backend), Error);
 }
 
+TEST(Calibrate, StartOnTheBoxFaceIsAccepted) {
+  const SimLog log = short_log(1);
+  const LidarLog scans = log.lidar_log();
+  const Trajectory poses = log.trajectory();
+  CostFunction cost(scans, poses, CostOptions{}, make_opencl_backend());
+  CalibrateOptions options;
+  options.free.fill(false);
+  options.free[kZ] = true;
+  options.max_evaluations = 8;
+  Calibration centre = log.truth;
+  centre.z = 0.1;
+  options.box_centre = centre;
+  // On the face, and one ulp beyond it, as a stage that ended on the face may hand over.
+  for (const double z : {0.1 + options.max_translation,
+                         std::nextafter(0.1 + options.max_translation, 1.0)}) {
+    options.initial = log.truth;
+    options.initial.z = z;
+    const CalibrationReport r = calibrate(cost, options);
+    EXPECT_LE(r.final_cost, r.initial_cost);
+    EXPECT_LE(r.result.z, z);
+  }
+}
+
 TEST(Calibrate, InvalidOptionsAreReported) {
   const SimLog log = short_log(1);
   const LidarLog scans = log.lidar_log();

@@ -100,11 +100,13 @@ json calibration_json(const Calibration& c) {
 
 // Flags shared by `cost` and `calibrate`.
 struct CostFlags {
-  std::string poses, scans, backend = "opencl", device, neighbours = "grid", cost = "paper",
-                           cutoff = "hard";
+  std::string poses, scans, backend = "opencl", device, neighbours = "grid", cost,
+      cutoff = "auto";
   CostOptions options;
   double pose_sigma_rot_deg = 0;
   double smooth_poses = 0;
+
+  explicit CostFlags(std::string default_cost) : cost(std::move(default_cost)) {}
 
   void add(CLI::App* cmd) {
     cmd->add_option("--poses", poses, "Egomotion poses, TUM text: t tx ty tz qx qy qz qw")
@@ -124,8 +126,9 @@ struct CostFlags {
         ->capture_default_str();
     cmd->add_option("--cutoff", cutoff,
                     "hard: pairs count fully up to the radius; taper: weighted by "
-                    "(1 - d^2/r^2)^2, so the cost has no steps as pairs cross the radius")
-        ->check(CLI::IsMember({"hard", "taper"}))
+                    "(1 - d^2/r^2)^2, so the cost has no steps as pairs cross the radius; auto: "
+                    "taper for the mean costs, hard for the paper's")
+        ->check(CLI::IsMember({"auto", "hard", "taper"}))
         ->capture_default_str();
     cmd->add_option("--sigma", options.sigma, "Kernel standard deviation, m")
         ->capture_default_str();
@@ -164,7 +167,7 @@ struct CostFlags {
     o.pose_sigma_rot = deg2rad(pose_sigma_rot_deg);
     o.device_grid = neighbours == "grid";
     o.kind = cost_kind_from_name(cost);
-    o.taper = cutoff == "taper";
+    o.taper = cutoff == "taper" || (cutoff == "auto" && o.kind != CostKind::kPaper);
     std::string why;
     if (!o.IsValid(&why)) throw Error(why);
     return o;
@@ -198,7 +201,7 @@ void print_json(const json& j) { std::printf("%s\n", j.dump(2).c_str()); }
 
 void add_cost_command(CLI::App& app) {
   auto* cmd = app.add_subcommand("cost", "Evaluate the cost of one calibration");
-  auto flags = std::make_shared<CostFlags>();
+  auto flags = std::make_shared<CostFlags>("paper");
   auto calib = std::make_shared<std::string>();
   auto time_offset = std::make_shared<double>(0);
   auto as_json = std::make_shared<bool>(false);
@@ -231,6 +234,7 @@ void add_cost_command(CLI::App& app) {
                   {"radius", e.radius},
                   {"sigma", options.sigma},
                   {"cost_kind", cost_kind_name(options.kind)},
+                  {"cutoff", options.taper ? "taper" : "hard"},
                   {"scans_used", e.scans_used},
                   {"scans_dropped", e.scans_dropped},
                   {"backend", cost.backend().name()},
@@ -248,10 +252,10 @@ void add_cost_command(CLI::App& app) {
 
 void add_calibrate_command(CLI::App& app) {
   auto* cmd = app.add_subcommand("calibrate", "Find the calibration that minimises the cost");
-  auto flags = std::make_shared<CostFlags>();
+  auto flags = std::make_shared<CostFlags>("mean");
   flags->add(cmd);
   struct Args {
-    std::string init, estimate, fix, out, schedule;
+    std::string init, estimate = "scale", fix, out, schedule = "auto";
     CalibrateOptions options;
     double max_rotation_deg = 20, step_rotation_deg = 2, time_offset = 0, skin = -1;
     bool quiet = false;
@@ -263,9 +267,12 @@ void add_calibrate_command(CLI::App& app) {
   cmd->add_option("--init-time-offset", a->time_offset, "Initial time offset, s")
       ->capture_default_str();
   cmd->add_option("--estimate", a->estimate,
-                  "Also estimate these, comma-separated: scale, time_offset (held otherwise)");
+                  "Besides x, y, z, roll, pitch, yaw, also estimate these, comma-separated: "
+                  "scale, time_offset, or none (held at their initial values otherwise)")
+      ->capture_default_str();
   cmd->add_option("--fix", a->fix,
-                  "Hold these at their initial values, comma-separated: x, y, z, roll, pitch, yaw");
+                  "Hold these at their initial values, comma-separated: x, y, z, roll, pitch, yaw, "
+                  "scale");
   cmd->add_option("--out", a->out, "Write the result as JSON here");
   cmd->add_option("--max-translation", a->options.max_translation,
                   "Search box half-width for x, y, z, m")
@@ -296,7 +303,9 @@ void add_calibrate_command(CLI::App& app) {
   cmd->add_option("--schedule", a->schedule,
                   "Coarse kernels searched first, each from the previous result: "
                   "sigma:radius[:stride],... in m, e.g. 0.2:0.6:4,0.1:0.3:2 (then "
-                  "--sigma/--radius); stride k keeps every k-th return of each scan");
+                  "--sigma/--radius); stride k keeps every k-th return of each scan. auto: 4x "
+                  "and 2x --sigma on every 4th and 2nd return; none: --sigma only")
+      ->capture_default_str();
   cmd->add_flag("--quiet", a->quiet, "No progress on stderr");
   cmd->callback([=] {
     CalibrateOptions options = a->options;
@@ -305,7 +314,8 @@ void add_calibrate_command(CLI::App& app) {
     options.max_rotation = deg2rad(a->max_rotation_deg);
     options.step_rotation = deg2rad(a->step_rotation_deg);
     for (const std::string& name :
-         a->estimate.empty() ? std::vector<std::string>{} : split_list(a->estimate)) {
+         a->estimate.empty() || a->estimate == "none" ? std::vector<std::string>{}
+                                                      : split_list(a->estimate)) {
       if (name != "scale" && name != "time_offset") {
         throw Error("--estimate: unknown parameter '" + name + "' (expected scale, time_offset)");
       }
@@ -314,8 +324,9 @@ void add_calibrate_command(CLI::App& app) {
     for (const std::string& name :
          a->fix.empty() ? std::vector<std::string>{} : split_list(a->fix)) {
       const int p = param_index(name);
-      if (p < 0 || p > kYaw) {
-        throw Error("--fix: unknown parameter '" + name + "' (expected x, y, z, roll, pitch, yaw)");
+      if (p < 0 || p > kScale) {
+        throw Error("--fix: unknown parameter '" + name +
+                    "' (expected x, y, z, roll, pitch, yaw, scale)");
       }
       options.free[p] = false;
     }
@@ -323,9 +334,10 @@ void add_calibrate_command(CLI::App& app) {
     if (!options.IsValid(&why)) throw Error(why);
     if (!a->out.empty()) check_writable(a->out);  // fail now, not after the search
     std::vector<KernelStage> stages;
-    for (const std::string& item :
-         a->schedule.empty() ? std::vector<std::string>{} : split_list(a->schedule)) {
-      stages.push_back(parse_stage(item));
+    if (a->schedule == "auto") {
+      stages = default_coarse_stages(flags->options.sigma, flags->options.radius);
+    } else if (a->schedule != "none" && !a->schedule.empty()) {
+      for (const std::string& item : split_list(a->schedule)) stages.push_back(parse_stage(item));
     }
     const CostOptions cost_options = flags->cost_options();
     const Trajectory trajectory = flags->load_poses();
@@ -391,6 +403,7 @@ void add_calibrate_command(CLI::App& app) {
                       {"radius", radius},
                       {"sigma", cost_options.sigma},
                       {"cost_kind", cost_kind_name(cost_options.kind)},
+                      {"cutoff", cost_options.taper ? "taper" : "hard"},
                       {"min_scan_gap", cost_options.min_scan_gap},
                       {"pose_sigma_pos", cost_options.pose_sigma_pos},
                       {"pose_sigma_rot_deg", flags->pose_sigma_rot_deg},
@@ -419,7 +432,7 @@ void add_calibrate_command(CLI::App& app) {
 void add_sweep_command(CLI::App& app) {
   auto* cmd = app.add_subcommand(
       "sweep", "The cost along each parameter with the others held: CSV and a PNG plot");
-  auto flags = std::make_shared<CostFlags>();
+  auto flags = std::make_shared<CostFlags>("mean");
   flags->add(cmd);
   struct Args {
     std::string calib, out, only;

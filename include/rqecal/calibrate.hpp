@@ -73,7 +73,15 @@ struct KernelStage {
   double sigma = 0;        // m
   double radius = 0;       // m, 0: derived from sigma as in CostOptions
   std::size_t stride = 1;  // use every stride-th return of each scan (LidarLog::thinned)
+  double xtol = 0;         // the stage's CalibrateOptions::xtol; 0 keeps the caller's
+  bool hold_z = false;     // keep z where the stage starts: wide kernels let it drift along a
+                           // z-pitch valley (docs/cost.md)
 };
+
+// The default coarse stages in front of a search with kernel sigma and radius (0: derived):
+// 4x and 2x wider kernels on every 4th and 2nd return, z held, each stopped at a coarser tolerance
+// (1 mm, 0.1 deg, 0.05 % at the default steps), since the next stage refines it.
+std::vector<KernelStage> default_coarse_stages(double sigma, double radius);
 
 // A search per stage, each from the previous stage's result and inside the box around
 // options.initial (so a coarse stage cannot walk the later ones away); `cost_options` gives
