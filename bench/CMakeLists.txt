@@ -6,12 +6,14 @@ target_link_libraries(bench_cost PRIVATE rqecal benchmark::benchmark)
 add_executable(paper_study paper_study.cpp)
 target_link_libraries(paper_study PRIVATE rqecal CLI11::CLI11)
 
-# The reduced paper study: one short log per environment, errors under fixed bounds (measured
-# in bench/RESULTS.md, with margin; far looser than the paper's table).
+# The reduced paper study: seed 1 of each environment, 10 s, 1 degree beams, default pipeline;
+# every error under a fixed bound: x,y,z mm, roll,pitch,yaw deg, scale 1e-3. The bounds are 1.5x
+# the largest error measured over the five environments (bench/RESULTS.md), far looser than the
+# paper's table: they catch regressions, they do not claim the paper's accuracy.
 if(RQECAL_BUILD_TESTS)
   add_test(NAME paper_study_reduced
-           COMMAND paper_study --seeds 1 --duration 8 --beam-deg 1
-                   --max-errors ${RQECAL_STUDY_BOUNDS}
+           COMMAND paper_study --seeds 1 --duration 10 --beam-deg 1
+                   --max-errors 45,15,70,0.6,2,0.7,15
                    --out ${CMAKE_CURRENT_BINARY_DIR}/paper_study_reduced)
   set_tests_properties(paper_study_reduced PROPERTIES TIMEOUT 1200)
 endif()

@@ -152,7 +152,10 @@ TEST(Cli, UnknownOptionsAndNamesAreRejected) {
   CliRun r = run(base + "--estimate speed");
   EXPECT_NE(r.code, 0);
   EXPECT_NE(r.output.find("--estimate: unknown parameter 'speed'"), std::string::npos);
-  r = run(base + "--fix x,y,z,roll,pitch,yaw");
+  r = run(base + "--fix x,y,z,roll,pitch,yaw,scale");  // the scale is free by default
+  EXPECT_NE(r.code, 0);
+  EXPECT_NE(r.output.find("no free parameter"), std::string::npos);
+  r = run(base + "--estimate none --fix x,y,z,roll,pitch,yaw");
   EXPECT_NE(r.code, 0);
   EXPECT_NE(r.output.find("no free parameter"), std::string::npos);
   r = run("cost --poses " + poses + " --scans " + scans + " --calib 0,0,0,0,0,0,1 --backend gpu");
