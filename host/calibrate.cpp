@@ -245,7 +245,9 @@ namespace rqecal {
 
 std::vector<KernelStage> default_coarse_stages(double sigma, double radius) {
   const double r = radius > 0 ? radius : 3 * std::sqrt(2.0) * sigma;
-  return {{4 * sigma, 4 * r, 4, 0.05, true}, {2 * sigma, 2 * r, 2, 0.05, true}};
+  std::vector<KernelStage> stages = {{4 * sigma, 4 * r, 4, 0.05}, {2 * sigma, 2 * r, 2, 0.05}};
+  for (KernelStage& stage : stages) stage.hold[kZ] = true;
+  return stages;
 }
 
 CalibrationReport calibrate_coarse_to_fine(
@@ -264,8 +266,9 @@ CalibrationReport calibrate_coarse_to_fine(
     CostFunction cost(stages[s].stride > 1 ? thinned : log, trajectory, o, make_backend());
     CalibrateOptions this_stage = stage_options;
     if (stages[s].xtol > 0) this_stage.xtol = stages[s].xtol;
-    const bool others_free = std::count(this_stage.free.begin(), this_stage.free.end(), true) > 1;
-    if (stages[s].hold_z && others_free) this_stage.free[kZ] = false;
+    auto free = this_stage.free;
+    for (int p = 0; p < kNumParams; ++p) free[p] = free[p] && !stages[s].hold[p];
+    if (std::count(free.begin(), free.end(), true) > 0) this_stage.free = free;
     const CalibrationReport r = calibrate(cost, this_stage);
     total.add_effort(r);
     if (s + 1 == stages.size()) {

@@ -59,8 +59,8 @@ void project(const LidarLog& log, const Trajectory& trajectory, const Calibratio
           const Eigen::Matrix<double, 3, 6> J = point_jacobian(R_k, q, calib.scale);
           S = J * Q * J.transpose();
         }
-        const double range = log.points_L[n].norm();
-        if (range_var > 0 && range > 0) {
+        const double range = range_var > 0 ? log.points_L[n].norm() : 0.0;
+        if (range > 0) {
           const Eigen::Vector3d b = R_k * (R_C_L * log.points_L[n]) / range;
           S += range_var * b * b.transpose();
         }

@@ -18,12 +18,21 @@ double rotation_error_deg(const Calibration& a, const Calibration& b) {
   return rad2deg(Eigen::AngleAxisd(a.R_C_L().transpose() * b.R_C_L()).angle());
 }
 
-// A tiny default room log for the tests that only exercise the search's mechanics.
-SimLog short_log(double duration) {
+// A tiny default room log, with its scans and poses, for the tests that only exercise the
+// search's mechanics.
+struct ShortLog {
+  SimLog log;
+  LidarLog scans;
+  Trajectory poses;
+};
+ShortLog short_log(double duration) {
   SimOptions sim;
   sim.duration = duration;
   sim.beam_step = deg2rad(2);
-  return simulate(sim);
+  ShortLog s{simulate(sim), {}, {}};
+  s.scans = s.log.lidar_log();
+  s.poses = s.log.trajectory();
+  return s;
 }
 
 // An 8 s room log (1 degree beams to keep the test short), truth 10 cm / 5 degrees from zero.
@@ -104,9 +113,10 @@ TEST(Calibrate, MeanCostSearchEndsNearerTheTruth) {
 }
 
 TEST(Calibrate, CoarseToFineAddsUpItsStages) {
-  const SimLog log = short_log(3);
-  const LidarLog scans = log.lidar_log();
-  const Trajectory poses = log.trajectory();
+  const ShortLog s = short_log(3);
+  const SimLog& log = s.log;
+  const LidarLog& scans = s.scans;
+  const Trajectory& poses = s.poses;
   CalibrateOptions options;
   options.initial = start_from(log.truth);
   options.max_evaluations = 60;
@@ -123,9 +133,10 @@ TEST(Calibrate, CoarseToFineAddsUpItsStages) {
 }
 
 TEST(Calibrate, StartOnTheBoxFaceIsAccepted) {
-  const SimLog log = short_log(1);
-  const LidarLog scans = log.lidar_log();
-  const Trajectory poses = log.trajectory();
+  const ShortLog s = short_log(1);
+  const SimLog& log = s.log;
+  const LidarLog& scans = s.scans;
+  const Trajectory& poses = s.poses;
   CostFunction cost(scans, poses, CostOptions{}, make_opencl_backend());
   CalibrateOptions options;
   options.free.fill(false);
@@ -146,9 +157,10 @@ TEST(Calibrate, StartOnTheBoxFaceIsAccepted) {
 }
 
 TEST(Calibrate, InvalidOptionsAreReported) {
-  const SimLog log = short_log(1);
-  const LidarLog scans = log.lidar_log();
-  const Trajectory poses = log.trajectory();
+  const ShortLog s = short_log(1);
+  const SimLog& log = s.log;
+  const LidarLog& scans = s.scans;
+  const Trajectory& poses = s.poses;
   CostFunction cost(scans, poses, CostOptions{}, make_cpu_backend());
   CalibrateOptions options;
   options.free.fill(false);

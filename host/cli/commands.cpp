@@ -32,6 +32,17 @@ std::vector<std::string> split_list(const std::string& text) {
   return items;
 }
 
+// The whole of `text` as one finite number.
+bool parse_finite(const std::string& text, double* value) {
+  std::size_t used = 0;
+  try {
+    *value = std::stod(text, &used);
+  } catch (const std::exception&) {
+    return false;
+  }
+  return used > 0 && used == text.size() && std::isfinite(*value);
+}
+
 // "x,y,z,roll,pitch,yaw[,scale]" with angles in degrees.
 Calibration parse_calibration(const std::string& flag, const std::string& text,
                               bool scale_optional) {
@@ -45,14 +56,8 @@ Calibration parse_calibration(const std::string& flag, const std::string& text,
   }
   std::array<double, kNumParams> v{0, 0, 0, 0, 0, 0, 1, 0};
   for (std::size_t i = 0; i < items.size(); ++i) {
-    std::size_t used = 0;
     double value = 0;
-    try {
-      value = std::stod(items[i], &used);
-    } catch (const std::exception&) {
-      used = 0;
-    }
-    if (used == 0 || used != items[i].size() || !std::isfinite(value)) {
+    if (!parse_finite(items[i], &value)) {
       throw Error(flag + ": " + param_name(static_cast<int>(i)) + " '" + items[i] +
                   "' is not a finite number; expected " + expected);
     }
@@ -73,15 +78,7 @@ KernelStage parse_stage(const std::string& item) {
   if (fields.size() != 2 && fields.size() != 3) throw Error(bad);
   double v[3] = {0, 0, 1};
   for (std::size_t i = 0; i < fields.size(); ++i) {
-    std::size_t used = 0;
-    try {
-      v[i] = std::stod(fields[i], &used);
-    } catch (const std::exception&) {
-      used = 0;
-    }
-    if (used == 0 || used != fields[i].size() || !std::isfinite(v[i]) || !(v[i] > 0)) {
-      throw Error(bad);
-    }
+    if (!parse_finite(fields[i], &v[i]) || !(v[i] > 0)) throw Error(bad);
   }
   if (v[2] != std::floor(v[2]) || v[2] > 1e6) throw Error(bad);
   return {v[0], v[1], static_cast<std::size_t>(v[2])};

@@ -256,32 +256,22 @@ class OpenClBackend final : public CostBackend {
       reserve(&partial_counts_, &partial_counts_capacity_, 2 * groups * sizeof(cl_uint),
               CL_MEM_WRITE_ONLY);
       cl::Kernel& k = params.per_point ? point_mean_kernel_ : grid_kernel_;
-      set_args(k, points_, covariances_, scans_, cell_keys_, cell_start_, point_cell_, n_points,
-               n_cells, params.radius * params.radius, 2 * params.sigma * params.sigma,
-               static_cast<cl_uint>(params.min_scan_gap), static_cast<cl_int>(grid_.isotropic),
-               static_cast<cl_int>(params.taper), partial_sums_, partial_weights_,
-               partial_counts_);
-      if (!params.per_point) k.setArg(16, partial_self_);
-      auto& q = rt_->queue;
-      q.enqueueNDRangeKernel(k, cl::NullRange, cl::NDRange(groups * wg_), cl::NDRange(wg_));
-      host_sums_.resize(3 * groups);
-      host_counts_.resize(groups);
-      q.enqueueReadBuffer(partial_sums_, CL_FALSE, 0, groups * sizeof(double), host_sums_.data());
-      q.enqueueReadBuffer(partial_self_, CL_FALSE, 0, groups * sizeof(double),
-                          host_sums_.data() + groups);
-      q.enqueueReadBuffer(partial_weights_, CL_FALSE, 0, groups * sizeof(double),
-                          host_sums_.data() + 2 * groups);
-      q.enqueueReadBuffer(partial_counts_, CL_TRUE, 0, groups * sizeof(cl_uint),
-                          host_counts_.data());
-      for (std::size_t g = 0; g < groups; ++g) {  // fixed order: deterministic
-        sums.pair_sum += host_sums_[g];
-        sums.self_sum += host_sums_[groups + g];
-        sums.weight_sum += host_sums_[2 * groups + g];
-        sums.pairs += host_counts_[g];
+      const auto bind = [&](const auto&... outputs) {
+        set_args(k, points_, covariances_, scans_, cell_keys_, cell_start_, point_cell_, n_points,
+                 n_cells, params.radius * params.radius, 2 * params.sigma * params.sigma,
+                 static_cast<cl_uint>(params.min_scan_gap), static_cast<cl_int>(grid_.isotropic),
+                 static_cast<cl_int>(params.taper), outputs...);
+      };
+      if (params.per_point) {
+        bind(partial_sums_, partial_weights_, partial_counts_);
+      } else {
+        bind(partial_sums_, partial_weights_, partial_counts_, partial_self_);
       }
-      if (params.per_point) {  // each pair was met from both ends; no self terms
-        sums.pairs /= 2;
-        sums.self_sum = 0;
+      run(k, groups, &sums.pair_sum, &sums.weight_sum, &sums.pairs);
+      if (params.per_point) {
+        sums.pairs /= 2;  // each pair was met from both ends
+      } else if (params.min_scan_gap == 0) {
+        sums.self_sum = sum_partials(partial_self_, groups);
       }
     } catch (const cl::Error& e) {
       fail(e);
@@ -375,6 +365,15 @@ class OpenClBackend final : public CostBackend {
             CL_MEM_WRITE_ONLY);
     reserve(&partial_counts_, &partial_counts_capacity_, groups * sizeof(cl_uint),
             CL_MEM_WRITE_ONLY);
+  }
+
+  // The first `groups` doubles of `partials`, added in order.
+  double sum_partials(const cl::Buffer& partials, std::size_t groups) {
+    host_sums_.resize(groups);
+    rt_->queue.enqueueReadBuffer(partials, CL_TRUE, 0, groups * sizeof(double), host_sums_.data());
+    double s = 0;
+    for (std::size_t g = 0; g < groups; ++g) s += host_sums_[g];  // fixed order: deterministic
+    return s;
   }
 
   void run(cl::Kernel& kernel, std::size_t groups, double* sum, double* weight,

@@ -74,8 +74,9 @@ struct KernelStage {
   double radius = 0;       // m, 0: derived from sigma as in CostOptions
   std::size_t stride = 1;  // use every stride-th return of each scan (LidarLog::thinned)
   double xtol = 0;         // the stage's CalibrateOptions::xtol; 0 keeps the caller's
-  bool hold_z = false;     // keep z where the stage starts: wide kernels let it drift along a
-                           // z-pitch valley (docs/cost.md)
+  // Parameters the stage keeps where it starts (when others stay free); the default coarse stages
+  // hold z, which wide kernels let drift along a z-pitch valley (docs/cost.md).
+  std::array<bool, kNumParams> hold{};
 };
 
 // The default coarse stages in front of a search with kernel sigma and radius (0: derived):
