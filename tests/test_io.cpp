@@ -3,8 +3,10 @@
 
 #include <cmath>
 #include <fstream>
+#include <random>
 
 #include "rqecal/error.hpp"
+#include "rqecal/geometry.hpp"
 #include "rqecal/io.hpp"
 
 using namespace rqecal;
@@ -126,6 +128,36 @@ TEST(Scans, ThinnedKeepsEveryKthReturnOfEachScan) {
   EXPECT_EQ(t.points_L[3], Eigen::Vector3d(0, 0, 0));
   EXPECT_EQ(log.thinned(1).points_L, log.points_L);
   EXPECT_THROW(log.thinned(0), Error);
+}
+
+// A wall at x = 4 m seen from the origin, one return per 0.25 degrees, 5 cm range noise, and a
+// step to a wall at 8 m half-way: the smoothing cuts the noise on each wall and keeps the step.
+TEST(Scans, SmoothedRangesCutNoiseAndKeepSteps) {
+  std::mt19937 rng(4);
+  std::normal_distribution<double> noise(0, 0.05);
+  LidarLog log;
+  std::vector<Eigen::Vector3d> scan, truth;
+  for (int i = -120; i <= 120; ++i) {
+    const double a = deg2rad(0.25 * i);
+    const double r = (i < 0 ? 4.0 : 8.0) / std::cos(a);
+    const Eigen::Vector3d dir(std::cos(a), std::sin(a), 0);
+    truth.push_back(r * dir);
+    scan.push_back((r + noise(rng)) * dir);
+  }
+  log.add(0.0, scan);
+  const LidarLog smooth = log.smoothed_ranges(deg2rad(4), 0.15);
+  ASSERT_EQ(smooth.num_points(), log.num_points());
+  double before = 0, after = 0, worst = 0;
+  for (std::size_t i = 0; i < truth.size(); ++i) {
+    before += (log.points_L[i] - truth[i]).squaredNorm();
+    after += (smooth.points_L[i] - truth[i]).squaredNorm();
+    worst = std::max(worst, (smooth.points_L[i] - truth[i]).norm());
+    // Directions are kept: only the range changes.
+    EXPECT_NEAR(smooth.points_L[i].normalized().dot(log.points_L[i].normalized()), 1.0, 1e-12);
+  }
+  EXPECT_LT(after, 0.25 * before);  // noise std at least halved
+  EXPECT_LT(worst, 0.15);           // no return dragged across the step
+  EXPECT_EQ(log.smoothed_ranges(0, 0.15).points_L, log.points_L);
 }
 
 TEST(Writers, RoundTripAndLeaveNoTemporaryFile) {

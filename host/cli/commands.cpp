@@ -102,6 +102,7 @@ struct CostFlags {
   CostOptions options;
   double pose_sigma_rot_deg = 0;
   double smooth_poses = 0;
+  double smooth_ranges_deg = 0;
 
   explicit CostFlags(std::string default_cost) : cost(std::move(default_cost)) {}
 
@@ -146,6 +147,11 @@ struct CostFlags {
                     "Smooth the poses first: local quadratic fit in a Gaussian window of this "
                     "std deviation, s (0: off). For white high-rate pose noise only")
         ->capture_default_str();
+    cmd->add_option("--smooth-ranges-deg", smooth_ranges_deg,
+                    "Reduce lidar range noise first: replace each range by a quadratic fit over "
+                    "the returns of its scan within this many degrees either side on the same "
+                    "surface (ranges within 0.15 m); 0: off")
+        ->capture_default_str();
     cmd->add_option("--backend", backend, "Cost backend")
         ->check(CLI::IsMember({"cpu", "opencl"}))
         ->capture_default_str();
@@ -169,6 +175,14 @@ struct CostFlags {
     if (!o.IsValid(&why)) throw Error(why);
     return o;
   }
+
+  LidarLog load_lidar() const {
+    const LidarLog log = load_scans(scans);
+    if (smooth_ranges_deg < 0) throw Error("--smooth-ranges-deg must not be negative");
+    return smooth_ranges_deg > 0 ? log.smoothed_ranges(deg2rad(smooth_ranges_deg), kSameSurface)
+                                 : log;
+  }
+  static constexpr double kSameSurface = 0.15;  // m, largest range step within one surface
 
   Trajectory load_poses() const {
     Trajectory trajectory = load_tum_poses(poses);
@@ -215,7 +229,7 @@ void add_cost_command(CLI::App& app) {
     if (!std::isfinite(c.time_offset)) throw Error("--time-offset must be finite");
     const CostOptions options = flags->cost_options();
     const Trajectory trajectory = flags->load_poses();
-    const LidarLog log = load_scans(flags->scans);
+    const LidarLog log = flags->load_lidar();
     CostFunction cost(log, trajectory, options, flags->make());
     cost.resolve_radius(c);
     // One evaluation warms up the device (buffers, first launch); the reported one is the second.
@@ -338,7 +352,7 @@ void add_calibrate_command(CLI::App& app) {
     }
     const CostOptions cost_options = flags->cost_options();
     const Trajectory trajectory = flags->load_poses();
-    const LidarLog log = load_scans(flags->scans);
+    const LidarLog log = flags->load_lidar();
     // The coarse stages only move the start of the final search.
     CalibrationReport coarse;
     CalibrateOptions final_options = options;
@@ -473,7 +487,7 @@ void add_sweep_command(CLI::App& app) {
     if (ec) throw Error(a->out + ": cannot create the output folder: " + ec.message());
     const CostOptions cost_options = flags->cost_options();
     const Trajectory trajectory = flags->load_poses();
-    const LidarLog log = load_scans(flags->scans);
+    const LidarLog log = flags->load_lidar();
     CostFunction cost(log, trajectory, cost_options, flags->make());
     const auto samples = sweep(cost, centre, options);
 

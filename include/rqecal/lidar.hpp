@@ -34,6 +34,11 @@ struct LidarLog {
   // Every `stride`-th return of each scan (1: a copy), for coarse stages where the kernel is
   // wider than the gaps this leaves.
   LidarLog thinned(std::size_t stride) const;
+  // Range noise reduced along each 2D scan: every return's range replaced by a local quadratic
+  // fit of range against beam angle (in the lidar's x-y plane) over the returns of its scan
+  // within `half_angle` (rad) whose ranges differ from its own by at most `max_jump` (m: the same
+  // surface). Directions are kept. Returns must be in angle order within a scan.
+  LidarLog smoothed_ranges(double half_angle, double max_jump) const;
 };
 
 }  // namespace rqecal
