@@ -38,7 +38,7 @@ int main(int argc, char** argv) {
   std::string envs = "room,parking,plane_city,forest,triangles", cost = "mean", out;
   int seeds = 10;
   double duration = 20, beam_deg = 0.25, smooth = 0.2;
-  double noise_pos = 0.05, noise_rot_deg = 1, smooth_ranges_deg = 0;
+  double noise_pos = 0.05, noise_rot_deg = 1, smooth_ranges_deg = 4;
   bool fix_scale = false;
   std::string cutoff = "taper", schedule = "auto";
   double sigma = 0.05, radius = 0;
@@ -63,7 +63,7 @@ int main(int argc, char** argv) {
   app.add_option("--radius", radius, "Neighbour radius, m (0: 3 sqrt(2) sigma)")
       ->capture_default_str();
   app.add_option("--smooth-ranges-deg", smooth_ranges_deg,
-                 "Range smoothing half-window, degrees (0: off; as rqecal calibrate)")
+                 "Range smoothing half-window, degrees (0: off; default as rqecal calibrate)")
       ->capture_default_str();
   app.add_flag("--fix-scale", fix_scale, "Hold the scale at its truth (6-DoF)");
   app.add_option("--max-errors", max_errors,
@@ -89,8 +89,8 @@ int main(int argc, char** argv) {
       }
     }
   }
-  const char* kColumns[] = {"x mm", "y mm", "z mm", "roll deg", "pitch deg", "yaw deg",
-                            "scale 1e-3"};
+  const char* kColumns[] = {"x mm",      "y mm",    "z mm",      "roll deg",
+                            "pitch deg", "yaw deg", "scale 1e-3"};
   int over = 0;
 
   std::string csv =
@@ -172,13 +172,14 @@ int main(int argc, char** argv) {
     std::snprintf(buf, sizeof buf, " %.0f |\n", env_seconds / runs.size());
     md += row + buf;
   }
-  std::snprintf(buf, sizeof buf,
-                "\nEach cell: rqecal mean (std) / the paper's mean absolute error. %s cost, %s "
-                "cutoff, schedule %s, sigma %.3g m, %s, %d seeds, %.0f s logs, %.2f° beams, pose "
-                "noise %.3g m / %.3g°, pose smoothing %.2f s, range smoothing %.3g°; %.0f s in all.\n",
-                cost.c_str(), cutoff.c_str(), schedule.c_str(), sigma,
-                fix_scale ? "scale held (6-DoF)" : "all seven parameters", seeds, duration,
-                beam_deg, noise_pos, noise_rot_deg, smooth, smooth_ranges_deg, total_seconds);
+  std::snprintf(
+      buf, sizeof buf,
+      "\nEach cell: rqecal mean (std) / the paper's mean absolute error. %s cost, %s "
+      "cutoff, schedule %s, sigma %.3g m, %s, %d seeds, %.0f s logs, %.2f° beams, pose "
+      "noise %.3g m / %.3g°, pose smoothing %.2f s, range smoothing %.3g°; %.0f s in all.\n",
+      cost.c_str(), cutoff.c_str(), schedule.c_str(), sigma,
+      fix_scale ? "scale held (6-DoF)" : "all seven parameters", seeds, duration, beam_deg,
+      noise_pos, noise_rot_deg, smooth, smooth_ranges_deg, total_seconds);
   md += buf;
   write_text_file(out + ".csv", csv);
   write_text_file(out + ".md", md);

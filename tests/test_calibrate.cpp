@@ -146,8 +146,8 @@ TEST(Calibrate, StartOnTheBoxFaceIsAccepted) {
   centre.z = 0.1;
   options.box_centre = centre;
   // On the face, and one ulp beyond it, as a stage that ended on the face may hand over.
-  for (const double z : {0.1 + options.max_translation,
-                         std::nextafter(0.1 + options.max_translation, 1.0)}) {
+  for (const double z :
+       {0.1 + options.max_translation, std::nextafter(0.1 + options.max_translation, 1.0)}) {
     options.initial = log.truth;
     options.initial.z = z;
     const CalibrationReport r = calibrate(cost, options);

@@ -159,7 +159,8 @@ TEST_P(Backends, TaperWeightsEachPairAndSumsTheWeights) {
   EXPECT_EQ(untapered.weight_sum, static_cast<double>(untapered.pairs));
 }
 
-// Each point's weighted mean over its partners, averaged over points with a partner, by brute force.
+// Each point's weighted mean over its partners, averaged over points with a partner, by brute
+// force.
 double brute_point_mean(const WorldCloud& cloud, double r, double sigma, std::uint32_t min_gap,
                         bool taper, std::size_t* used) {
   double total = 0;

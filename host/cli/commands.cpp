@@ -21,6 +21,9 @@ namespace {
 
 using nlohmann::json;
 
+constexpr double kSmoothPoses = 0.2;      // s, calibrate and sweep default
+constexpr double kSmoothRangesDeg = 4.0;  // degrees, calibrate and sweep default
+
 std::vector<std::string> split_list(const std::string& text) {
   std::vector<std::string> items;
   std::stringstream in(text);
@@ -70,8 +73,10 @@ Calibration parse_calibration(const std::string& flag, const std::string& text,
 
 // "sigma:radius[:stride]" of --schedule.
 KernelStage parse_stage(const std::string& item) {
-  const std::string bad = "--schedule: expected sigma:radius[:stride] (m, m, a whole number of "
-                          "returns), positive, got '" + item + "'";
+  const std::string bad =
+      "--schedule: expected sigma:radius[:stride] (m, m, a whole number of "
+      "returns), positive, got '" +
+      item + "'";
   std::vector<std::string> fields;
   std::stringstream in(item);
   for (std::string f; std::getline(in, f, ':');) fields.push_back(f);
@@ -97,14 +102,18 @@ json calibration_json(const Calibration& c) {
 
 // Flags shared by `cost` and `calibrate`.
 struct CostFlags {
-  std::string poses, scans, backend = "opencl", device, neighbours = "grid", cost,
-      cutoff = "auto";
+  std::string poses, scans, backend = "opencl", device, neighbours = "grid", cost, cutoff = "auto";
   CostOptions options;
   double pose_sigma_rot_deg = 0;
   double smooth_poses = 0;
   double smooth_ranges_deg = 0;
 
-  explicit CostFlags(std::string default_cost) : cost(std::move(default_cost)) {}
+  // The cost command defaults to the paper's plain sum; calibrate and sweep to the best-measured
+  // pipeline (docs/cost.md): mean cost, smoothed poses and ranges.
+  CostFlags(std::string default_cost, double default_smooth_poses, double default_smooth_ranges)
+      : cost(std::move(default_cost)),
+        smooth_poses(default_smooth_poses),
+        smooth_ranges_deg(default_smooth_ranges) {}
 
   void add(CLI::App* cmd) {
     cmd->add_option("--poses", poses, "Egomotion poses, TUM text: t tx ty tz qx qy qz qw")
@@ -143,9 +152,11 @@ struct CostFlags {
                     "Lidar range noise std deviation, m, added to each point's covariance along "
                     "its beam")
         ->capture_default_str();
-    cmd->add_option("--smooth-poses", smooth_poses,
-                    "Smooth the poses first: local quadratic fit in a Gaussian window of this "
-                    "std deviation, s (0: off). For white high-rate pose noise only")
+    cmd->add_option(
+           "--smooth-poses", smooth_poses,
+           "Smooth the poses first: local quadratic fit in a Gaussian window of this "
+           "std deviation, s (0: off). For white high-rate pose noise; use 0 with precise or "
+           "low-rate poses")
         ->capture_default_str();
     cmd->add_option("--smooth-ranges-deg", smooth_ranges_deg,
                     "Reduce lidar range noise first: replace each range by a quadratic fit over "
@@ -212,7 +223,7 @@ void print_json(const json& j) { std::printf("%s\n", j.dump(2).c_str()); }
 
 void add_cost_command(CLI::App& app) {
   auto* cmd = app.add_subcommand("cost", "Evaluate the cost of one calibration");
-  auto flags = std::make_shared<CostFlags>("paper");
+  auto flags = std::make_shared<CostFlags>("paper", 0.0, 0.0);
   auto calib = std::make_shared<std::string>();
   auto time_offset = std::make_shared<double>(0);
   auto as_json = std::make_shared<bool>(false);
@@ -263,7 +274,7 @@ void add_cost_command(CLI::App& app) {
 
 void add_calibrate_command(CLI::App& app) {
   auto* cmd = app.add_subcommand("calibrate", "Find the calibration that minimises the cost");
-  auto flags = std::make_shared<CostFlags>("mean");
+  auto flags = std::make_shared<CostFlags>("mean", kSmoothPoses, kSmoothRangesDeg);
   flags->add(cmd);
   struct Args {
     std::string init, estimate = "scale", fix, out, schedule = "auto";
@@ -324,9 +335,9 @@ void add_calibrate_command(CLI::App& app) {
     options.initial.time_offset = a->time_offset;
     options.max_rotation = deg2rad(a->max_rotation_deg);
     options.step_rotation = deg2rad(a->step_rotation_deg);
-    for (const std::string& name :
-         a->estimate.empty() || a->estimate == "none" ? std::vector<std::string>{}
-                                                      : split_list(a->estimate)) {
+    for (const std::string& name : a->estimate.empty() || a->estimate == "none"
+                                       ? std::vector<std::string>{}
+                                       : split_list(a->estimate)) {
       if (name != "scale" && name != "time_offset") {
         throw Error("--estimate: unknown parameter '" + name + "' (expected scale, time_offset)");
       }
@@ -419,6 +430,7 @@ void add_calibrate_command(CLI::App& app) {
                       {"pose_sigma_pos", cost_options.pose_sigma_pos},
                       {"pose_sigma_rot_deg", flags->pose_sigma_rot_deg},
                       {"smooth_poses", flags->smooth_poses},
+                      {"smooth_ranges_deg", flags->smooth_ranges_deg},
                       {"schedule", schedule},
                       {"neighbour_searches", cost.neighbour_searches()}};
     if (!a->out.empty()) write_text_file(a->out, out.dump(2) + "\n");
@@ -443,7 +455,7 @@ void add_calibrate_command(CLI::App& app) {
 void add_sweep_command(CLI::App& app) {
   auto* cmd = app.add_subcommand(
       "sweep", "The cost along each parameter with the others held: CSV and a PNG plot");
-  auto flags = std::make_shared<CostFlags>("mean");
+  auto flags = std::make_shared<CostFlags>("mean", kSmoothPoses, kSmoothRangesDeg);
   flags->add(cmd);
   struct Args {
     std::string calib, out, only;

@@ -407,8 +407,7 @@ class OpenClBackend final : public CostBackend {
   cl::Buffer points_, covariances_, first_, second_, partial_sums_, partial_counts_;
   cl::Buffer scans_, cell_keys_, cell_start_, point_cell_, partial_self_, partial_weights_;
   std::size_t scans_capacity_ = 0, cell_keys_capacity_ = 0, cell_start_capacity_ = 0,
-              point_cell_capacity_ = 0, partial_self_capacity_ = 0,
-              partial_weights_capacity_ = 0;
+              point_cell_capacity_ = 0, partial_self_capacity_ = 0, partial_weights_capacity_ = 0;
   CellGrid grid_;
   std::size_t points_capacity_ = 0, covariances_capacity_ = 0, first_capacity_ = 0,
               second_capacity_ = 0, partial_sums_capacity_ = 0, partial_counts_capacity_ = 0;

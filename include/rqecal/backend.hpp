@@ -37,8 +37,9 @@ class CostBackend {
   virtual ~CostBackend() = default;
   virtual std::string name() const = 0;
   virtual std::string device() const = 0;
-  // S_ij = Sigma_i + Sigma_j + 2 sigma^2 I, w_ij = 1 or the taper,  N(d; S) = exp(-d^T S^-1 d / 2) / sqrt((2 pi)^3 det S).
-  // Candidates farther apart than `radius` are skipped, so a list built with a skin is exact.
+  // S_ij = Sigma_i + Sigma_j + 2 sigma^2 I, w_ij = 1 or the taper,  N(d; S) = exp(-d^T S^-1 d / 2)
+  // / sqrt((2 pi)^3 det S). Candidates farther apart than `radius` are skipped, so a list built
+  // with a skin is exact.
   virtual KernelSums sum(const WorldCloud& cloud, const PairList& candidates,
                          const KernelParams& params) = 0;
 
