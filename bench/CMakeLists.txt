@@ -13,7 +13,7 @@ target_link_libraries(paper_study PRIVATE rqecal CLI11::CLI11)
 if(RQECAL_BUILD_TESTS)
   add_test(NAME paper_study_reduced
            COMMAND paper_study --seeds 1 --duration 10 --beam-deg 1
-                   --max-errors 45,15,70,0.6,2,0.7,16
+                   --max-errors 35,8.5,46,0.3,0.6,0.26,20
                    --out ${CMAKE_CURRENT_BINARY_DIR}/paper_study_reduced)
   set_tests_properties(paper_study_reduced PROPERTIES TIMEOUT 1200)
 endif()

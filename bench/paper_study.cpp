@@ -35,7 +35,7 @@ std::array<double, 7> errors(const Calibration& c, const Calibration& truth) {
 
 int main(int argc, char** argv) {
   CLI::App app{"The paper's simulation study (Sim(3) calibration errors per environment)"};
-  std::string envs = "room,parking,plane_city,forest,triangles", cost = "mean", out;
+  std::string envs = "room,parking,plane_city,forest,triangles", cost = "point-mean", out;
   int seeds = 10;
   double duration = 20, beam_deg = 0.25, smooth = 0.2;
   double noise_pos = 0.05, noise_rot_deg = 1, smooth_ranges_deg = 4;

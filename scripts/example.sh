@@ -7,6 +7,6 @@ cmake -S . -B build -DCMAKE_BUILD_TYPE=Release > /dev/null
 cmake --build build -j "$(nproc)" --target rqecal_cli
 ex=examples/room
 build/rqecal calibrate --poses $ex/poses.txt --scans $ex/scans.txt \
-  --init "$(cat $ex/init.txt)" --cost mean --sigma 0.05 --radius 0.15 \
+  --init "$(cat $ex/init.txt)" \
   --out build/room_calibration.json
 echo "truth (x,y,z m; roll,pitch,yaw deg; scale): $(cat $ex/truth.txt)"

@@ -109,7 +109,7 @@ struct CostFlags {
   double smooth_ranges_deg = 0;
 
   // The cost command defaults to the paper's plain sum; calibrate and sweep to the best-measured
-  // pipeline (docs/cost.md): mean cost, smoothed poses and ranges.
+  // pipeline (docs/cost.md): per-point mean cost, smoothed poses and ranges.
   CostFlags(std::string default_cost, double default_smooth_poses, double default_smooth_ranges)
       : cost(std::move(default_cost)),
         smooth_poses(default_smooth_poses),
@@ -274,7 +274,7 @@ void add_cost_command(CLI::App& app) {
 
 void add_calibrate_command(CLI::App& app) {
   auto* cmd = app.add_subcommand("calibrate", "Find the calibration that minimises the cost");
-  auto flags = std::make_shared<CostFlags>("mean", kSmoothPoses, kSmoothRangesDeg);
+  auto flags = std::make_shared<CostFlags>("point-mean", kSmoothPoses, kSmoothRangesDeg);
   flags->add(cmd);
   struct Args {
     std::string init, estimate = "scale", fix, out, schedule = "auto";
@@ -455,7 +455,7 @@ void add_calibrate_command(CLI::App& app) {
 void add_sweep_command(CLI::App& app) {
   auto* cmd = app.add_subcommand(
       "sweep", "The cost along each parameter with the others held: CSV and a PNG plot");
-  auto flags = std::make_shared<CostFlags>("mean", kSmoothPoses, kSmoothRangesDeg);
+  auto flags = std::make_shared<CostFlags>("point-mean", kSmoothPoses, kSmoothRangesDeg);
   flags->add(cmd);
   struct Args {
     std::string calib, out, only;
