@@ -29,6 +29,8 @@ bool Trajectory::interpolate(double t, Eigen::Quaterniond* q_G_C, Eigen::Vector3
   return true;
 }
 
+using Matrix5d = Eigen::Matrix<double, 5, 5>;
+
 Trajectory smooth_trajectory(const Trajectory& trajectory, double window_sigma) {
   if (!(window_sigma > 0) || !std::isfinite(window_sigma)) {
     throw Error("pose smoothing window must be positive, got " + std::to_string(window_sigma));
@@ -42,20 +44,22 @@ Trajectory smooth_trajectory(const Trajectory& trajectory, double window_sigma) 
     while (in[lo].stamp < t - reach) ++lo;
     while (hi < in.size() && in[hi].stamp <= t + reach) ++hi;
     const Eigen::Matrix3d R_k = in[k].q_G_C.toRotationMatrix();
-    Eigen::Matrix3d normal = Eigen::Matrix3d::Zero();
-    Eigen::Matrix3d rhs_t = Eigen::Matrix3d::Zero(), rhs_r = Eigen::Matrix3d::Zero();
+    Matrix5d normal = Matrix5d::Zero();
+    Eigen::Matrix<double, 5, 3> rhs_t = Eigen::Matrix<double, 5, 3>::Zero(), rhs_r = rhs_t;
     for (std::size_t j = lo; j < hi; ++j) {
       const double tau = (in[j].stamp - t) / window_sigma;  // scaled for conditioning
       const double w = std::exp(-0.5 * tau * tau);
-      const Eigen::Vector3d basis(1, tau, tau * tau);
+      const double tau2 = tau * tau;
+      Eigen::Matrix<double, 5, 1> basis;
+      basis << 1, tau, tau2, tau2 * tau, tau2 * tau2;
       normal += w * basis * basis.transpose();
       const Eigen::AngleAxisd dR(R_k.transpose() * in[j].q_G_C.toRotationMatrix());
       rhs_t += w * basis * in[j].t_G_C.transpose();
       rhs_r += w * basis * (dR.angle() * dR.axis()).transpose();
     }
-    // With fewer than three poses in the window the fit is underdetermined: keep the pose.
-    if (hi - lo < 3) continue;
-    const Eigen::LDLT<Eigen::Matrix3d> solver(normal);
+    // With fewer than five poses in the window the fit is underdetermined: keep the pose.
+    if (hi - lo < 5) continue;
+    const Eigen::LDLT<Matrix5d> solver(normal);
     const Eigen::Vector3d t_fit = solver.solve(rhs_t).row(0).transpose();
     const Eigen::Vector3d r_fit = solver.solve(rhs_r).row(0).transpose();
     out[k].t_G_C = t_fit;

@@ -157,6 +157,23 @@ TEST(Smoothing, KeepsQuadraticMotionAndConstantRateRotation) {
   }
 }
 
+// A quadratic local fit shrinks a sinusoid's amplitude by about (omega sigma)^4 / 8 (1.9 % at
+// 0.5 Hz, sigma 0.2 s), which biases the scale; the quartic fit must keep it within 0.3 %.
+TEST(Smoothing, KeepsTheAmplitudeOfFastSinusoids) {
+  std::vector<Pose> poses;
+  const double omega = 2 * kPi * 0.5;
+  for (int k = 0; k < 2000; ++k) {
+    Pose p;
+    p.stamp = 0.005 * k;
+    p.t_G_C = {std::sin(omega * p.stamp), 0, 0};
+    poses.push_back(p);
+  }
+  const Trajectory smooth = smooth_trajectory(Trajectory(poses), 0.2);
+  for (std::size_t k = 200; k + 200 < poses.size(); ++k) {  // away from the ends
+    EXPECT_NEAR(smooth.poses()[k].t_G_C.x(), poses[k].t_G_C.x(), 3e-3) << k;
+  }
+}
+
 TEST(Smoothing, ReducesWhiteNoise) {
   std::mt19937 rng(1);
   std::normal_distribution<double> noise(0, 0.05);
