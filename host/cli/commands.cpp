@@ -154,7 +154,7 @@ struct CostFlags {
         ->capture_default_str();
     cmd->add_option(
            "--smooth-poses", smooth_poses,
-           "Smooth the poses first: local quadratic fit in a Gaussian window of this "
+           "Smooth the poses first: local quartic fit in a Gaussian window of this "
            "std deviation, s (0: off). For white high-rate pose noise; use 0 with precise or "
            "low-rate poses")
         ->capture_default_str();

@@ -31,10 +31,11 @@ class Trajectory {
 };
 
 // Pose preprocessing for noisy high-rate egomotion (white noise at 200 Hz, say): every pose is
-// replaced by a local quadratic fit, weighted by a Gaussian window of std deviation
+// replaced by a local quartic fit, weighted by a Gaussian window of std deviation
 // `window_sigma` seconds (cut at 3 sigma), to the positions and to the rotation vectors
-// log(R_k^T R_j) of its neighbours. Quadratic motion and constant-rate rotation about a fixed
-// axis pass unchanged. Correlated noise and drift are not removed: use it knowingly.
+// log(R_k^T R_j) of its neighbours. Polynomial motion up to degree 4 and constant-rate rotation
+// about a fixed axis pass unchanged; a quadratic fit would shrink fast motion (about
+// (omega sigma)^4 / 8) and so bias the scale. Correlated noise and drift are not removed.
 Trajectory smooth_trajectory(const Trajectory& trajectory, double window_sigma);
 
 }  // namespace rqecal
