@@ -7,13 +7,14 @@ add_executable(paper_study paper_study.cpp)
 target_link_libraries(paper_study PRIVATE rqecal CLI11::CLI11)
 
 # The reduced paper study: seed 1 of each environment, 10 s, 1 degree beams, default pipeline;
-# every error under a fixed bound: x,y,z mm, roll,pitch,yaw deg, scale 1e-3. The bounds are 1.5x
-# the largest error measured over the five environments (bench/RESULTS.md), far looser than the
-# paper's table: they catch regressions, they do not claim the paper's accuracy.
+# every error under a fixed bound: x,y,z mm, roll,pitch,yaw deg, scale 1e-3. The bounds are 2x
+# the largest error measured over the five environments (bench/RESULTS.md; 2x leaves room for
+# another CPU's rounding), looser than the paper's table: they catch regressions, they do not
+# claim the paper's accuracy.
 if(RQECAL_BUILD_TESTS)
   add_test(NAME paper_study_reduced
            COMMAND paper_study --seeds 1 --duration 10 --beam-deg 1
-                   --max-errors 35,8.5,46,0.3,0.6,0.26,20
+                   --max-errors 16,7,52,0.23,0.6,0.45,7.5
                    --out ${CMAKE_CURRENT_BINARY_DIR}/paper_study_reduced)
   set_tests_properties(paper_study_reduced PROPERTIES TIMEOUT 1200)
 endif()
