@@ -2,6 +2,7 @@
 // and the first upload are excluded (one evaluation before timing).
 #include <benchmark/benchmark.h>
 
+#include <cmath>
 #include <map>
 
 #include "rqecal/cost.hpp"
@@ -24,13 +25,35 @@ const SimLog& room_log(int seconds) {
   return it->second;
 }
 
-void run(benchmark::State& state, const std::string& backend, bool device_grid, double skin) {
-  const SimLog& sim = room_log(static_cast<int>(state.range(0)));
-  const LidarLog log = sim.lidar_log();
-  const Trajectory trajectory = sim.trajectory();
+enum class Setup {
+  kPaper,       // the paper's sum, r = 0.15 m, no pose covariance
+  kCovariance,  // the paper's sum with pose covariances (1 cm, 0.2 deg) propagated to the points
+  kCalibrate,   // rqecal calibrate's default cost: per-point mean, taper, scan gap 20, r = 3 sqrt2
+                // sigma
+};
+
+CostOptions options_for(Setup setup) {
   CostOptions options;
   options.sigma = 0.05;
   options.radius = 0.15;
+  if (setup == Setup::kCovariance) {
+    options.pose_sigma_pos = 0.01;
+    options.pose_sigma_rot = 0.2 * kPi / 180;
+  } else if (setup == Setup::kCalibrate) {
+    options.kind = CostKind::kPointMean;
+    options.taper = true;
+    options.min_scan_gap = 20;
+    options.radius = 3 * std::sqrt(2.0) * options.sigma;
+  }
+  return options;
+}
+
+void run(benchmark::State& state, const std::string& backend, bool device_grid, double skin,
+         Setup setup = Setup::kPaper) {
+  const SimLog& sim = room_log(static_cast<int>(state.range(0)));
+  const LidarLog log = sim.lidar_log();
+  const Trajectory trajectory = sim.trajectory();
+  CostOptions options = options_for(setup);
   options.device_grid = device_grid;
   CostFunction cost(log, trajectory, options, make_backend(backend));
   cost.set_skin(skin);
@@ -50,6 +73,12 @@ void run(benchmark::State& state, const std::string& backend, bool device_grid, 
 void BM_Evaluate_Cpu(benchmark::State& s) { run(s, "cpu", false, 0); }
 void BM_Evaluate_OpenClList(benchmark::State& s) { run(s, "opencl", false, 0); }
 void BM_Evaluate_OpenClGrid(benchmark::State& s) { run(s, "opencl", true, 0); }
+void BM_Evaluate_OpenClGrid_Covariance(benchmark::State& s) {
+  run(s, "opencl", true, 0, Setup::kCovariance);
+}
+void BM_Evaluate_OpenClGrid_Calibrate(benchmark::State& s) {
+  run(s, "opencl", true, 0, Setup::kCalibrate);
+}
 // With a neighbour-list skin, at a fixed calibration: projection and pair sum only, as in the
 // late iterations of a search when no point has moved beyond half the skin.
 void BM_Reuse_Cpu(benchmark::State& s) { run(s, "cpu", false, 0.05); }
@@ -60,6 +89,16 @@ void BM_Reuse_OpenClList(benchmark::State& s) { run(s, "opencl", false, 0.05); }
 BENCHMARK(BM_Evaluate_Cpu)->Arg(2)->Arg(10)->Unit(benchmark::kMillisecond)->UseRealTime();
 BENCHMARK(BM_Evaluate_OpenClList)->Arg(2)->Arg(10)->Unit(benchmark::kMillisecond)->UseRealTime();
 BENCHMARK(BM_Evaluate_OpenClGrid)->Arg(2)->Arg(10)->Unit(benchmark::kMillisecond)->UseRealTime();
+BENCHMARK(BM_Evaluate_OpenClGrid_Covariance)
+    ->Arg(2)
+    ->Arg(10)
+    ->Unit(benchmark::kMillisecond)
+    ->UseRealTime();
+BENCHMARK(BM_Evaluate_OpenClGrid_Calibrate)
+    ->Arg(2)
+    ->Arg(10)
+    ->Unit(benchmark::kMillisecond)
+    ->UseRealTime();
 BENCHMARK(BM_Reuse_Cpu)->Arg(2)->Arg(10)->Unit(benchmark::kMillisecond)->UseRealTime();
 BENCHMARK(BM_Reuse_OpenClList)->Arg(2)->Arg(10)->Unit(benchmark::kMillisecond)->UseRealTime();
 

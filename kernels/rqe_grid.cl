@@ -1,92 +1,259 @@
-// Gaussian pair sum with the neighbour search on the device: points sorted by cell of a uniform
-// grid (cell edge = radius), one work-item per point, visiting its own cell (partners after it)
-// and the 13 cells of the half stencil, so that every pair within the radius is met once.
-// The host prepends: REAL (double), WG (work-group size). Shares gaussian() and reduce_group()
-// with rqe_sum.cl, which the host compiles in front of this file.
+// Gaussian pair sum with the neighbour search on the device. Points are sorted by the cell of a
+// uniform grid of edge h = r / SPLIT, cells by key (z, y, x) and points by x within a cell, so
+// the cells of one row (fixed y and z) and their points lie side by side in ascending x. One
+// work-item per point visits the (2 SPLIT + 1)^2 rows around its cell, skips those farther than
+// r in y and z, and in each binary-searches the x window that can hold partners: one run of
+// consecutive points, read VW at a time. On the simulated room this tests 2.3 candidates per
+// counted pair, where a 3 x 3 x 3 stencil of whole cells tests 4 (bench/RESULTS.md).
+// cell_rows() tabulates each cell's rows first.
+// The host prepends: REAL (double), REALV and VW (vector type and width), WG (work-group size),
+// SPLIT (cells per radius). Shares gaussian_of_s() and reduce_group() with rqe_sum.cl, compiled
+// in front of this file.
 
 #define KEY_BITS 21
 #define KEY_MASK ((1UL << KEY_BITS) - 1UL)
+#define SPAN (2 * SPLIT + 1)
 
 inline ulong cell_key(long cx, long cy, long cz) {
   return ((ulong)cz << (2 * KEY_BITS)) | ((ulong)cy << KEY_BITS) | (ulong)cx;
 }
+inline long key_x(const ulong key) { return (long)(key & KEY_MASK); }
+inline long key_y(const ulong key) { return (long)((key >> KEY_BITS) & KEY_MASK); }
+inline long key_z(const ulong key) { return (long)(key >> (2 * KEY_BITS)); }
 
-// Index of `key` among the sorted cell keys, or -1.
-inline int find_cell(__global const ulong* keys, const int n_cells, const ulong key) {
-  int lo = 0, hi = n_cells - 1;
-  while (lo <= hi) {
-    const int mid = (lo + hi) >> 1;
-    const ulong k = keys[mid];
-    if (k == key) return mid;
-    if (k < key) lo = mid + 1;
-    else hi = mid - 1;
+// First index in [begin, end) of the sorted keys whose key is >= `key`, or end.
+inline uint first_key_at_least(__global const ulong* keys, uint begin, uint end, const ulong key) {
+  while (begin < end) {
+    const uint mid = begin + (end - begin) / 2;
+    if (keys[mid] < key)
+      begin = mid + 1;
+    else
+      end = mid;
   }
-  return -1;
+  return begin;
 }
 
-__constant int kStencil[13][3] = {{1, 0, 0},  {-1, 1, 0}, {0, 1, 0},  {1, 1, 0},  {-1, -1, 1},
-                                  {0, -1, 1}, {1, -1, 1}, {-1, 0, 1}, {0, 0, 1},  {1, 0, 1},
-                                  {-1, 1, 1}, {0, 1, 1},  {1, 1, 1}};
-
-// Without point covariances (isotropic != 0) every pair has S = s2 I, so the sum is of
-// exp(-d^2 / (2 s2)) alone and the caller applies the common normalisation once.
-inline void accumulate(__global const REAL* p, __global const REAL* cov, __global const uint* scan,
-                       const uint i, const uint begin, const uint end, const REAL r2,
-                       const REAL s2, const uint min_gap, const int isotropic, const int taper,
-                       REAL* sum, REAL* weight, uint* count) {
-  const REAL px = p[3 * i], py = p[3 * i + 1], pz = p[3 * i + 2];
-  const uint scan_i = scan[i];
-  const REAL minus_half_inv_s2 = -0.5 / s2, inv_r2 = 1 / r2;
-  for (uint j = begin; j < end; ++j) {
-    const REAL dx = px - p[3 * j], dy = py - p[3 * j + 1], dz = pz - p[3 * j + 2];
-    const REAL d2 = dx * dx + dy * dy + dz * dz;
-    if (d2 <= r2 && scan_gap(scan_i, scan[j]) >= min_gap) {
-      const REAL g = isotropic ? exp(d2 * minus_half_inv_s2)
-                               : gaussian(dx, dy, dz, cov + 6 * i, cov + 6 * j, s2);
-      if (taper) {
-        const REAL w = taper_weight(d2, inv_r2);
-        *sum += w * g;
-        *weight += w;
-      } else {
-        *sum += g;
-      }
-      ++*count;
+// For every cell and row offset (dy, dz) in [-SPLIT, SPLIT]^2: the cells of that row with x
+// within SPLIT of the cell's, as a range [first, last) of cell indices. One work-item per cell,
+// once per evaluation, so the pair kernels do no searching among all cells.
+__kernel void cell_rows(__global const ulong* cell_keys, const uint n_cells, __global uint2* rows) {
+  const uint c = get_global_id(0);
+  if (c >= n_cells) return;
+  const ulong key = cell_keys[c];
+  const long cx = key_x(key), cy = key_y(key), cz = key_z(key);
+  uint k = 0;
+  for (long dz = -SPLIT; dz <= SPLIT; ++dz) {
+    for (long dy = -SPLIT; dy <= SPLIT; ++dy, ++k) {
+      const uint first =
+          first_key_at_least(cell_keys, 0, n_cells, cell_key(cx - SPLIT, cy + dy, cz + dz));
+      const uint last =
+          first_key_at_least(cell_keys, first, n_cells, cell_key(cx + SPLIT, cy + dy, cz + dz) + 1);
+      rows[SPAN * SPAN * c + k] = (uint2)(first, last);
     }
   }
 }
 
+#define CAT(a, b) a##b
+#define XCAT(a, b) CAT(a, b)
+#define VLOAD XCAT(vload, VW)
+#define VSTORE XCAT(vstore, VW)
+#define LONGV XCAT(long, VW)
+#define INTV XCAT(int, VW)
+#define UINTV XCAT(uint, VW)
+#define TO_LONGV XCAT(convert_long, VW)
+
+__constant int kLanes[16] = {0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15};
+
+// The grid's point data, structure of arrays so that VW consecutive partners load as vectors:
+// p holds x, y, z blocks and cov the six covariance blocks (xx xy xz yy yz zz), each `stride`
+// long; the host pads every block by VW entries so that a vector load past a cell's end stays
+// inside the buffer (those lanes are masked).
+typedef struct {
+  __global const REAL* p;
+  __global const REAL* cov;
+  __global const uint* scan;
+  uint stride;
+  REAL r2, s2;
+  uint min_gap;
+  int isotropic, taper;
+} Points;
+
+// Per work-item accumulators, one lane per vector lane, added in lane order at the end.
+typedef struct {
+  REALV sum, weight;
+  LONGV count;
+} Lanes;
+
+inline REAL lane_sum(const REALV v) {
+  REAL lanes[VW];
+  VSTORE(v, 0, lanes);
+  REAL s = 0;
+  for (int k = 0; k < VW; ++k) s += lanes[k];
+  return s;
+}
+
+inline uint lane_count(const LONGV v) {
+  long lanes[VW];
+  VSTORE(v, 0, lanes);
+  uint n = 0;
+  for (int k = 0; k < VW; ++k) n += (uint)lanes[k];
+  return n;
+}
+
+// Adds point i's pairs with partners [begin, end), VW partners at a time. Without point
+// covariances (isotropic) every pair has S = s2 I, so the sum is of exp(-d^2 / (2 s2)) alone and
+// the caller applies the common normalisation once.
+inline void accumulate(const Points* pts, const uint i, const uint begin, const uint end,
+                       Lanes* acc) {
+  const uint n = pts->stride;
+  __global const REAL* p = pts->p;
+  const REAL px = p[i], py = p[n + i], pz = p[2 * n + i];
+  const uint scan_i = pts->scan[i];
+  const REAL minus_half_inv_s2 = -0.5 / pts->s2, inv_r2 = 1 / pts->r2;
+  const INTV lanes = VLOAD(0, kLanes);
+  for (uint j = begin; j < end; j += VW) {
+    const REALV dx = px - VLOAD(0, p + j), dy = py - VLOAD(0, p + n + j),
+                dz = pz - VLOAD(0, p + 2 * n + j);
+    const REALV d2 = dx * dx + dy * dy + dz * dz;
+    LONGV ok = (d2 <= pts->r2) & TO_LONGV(lanes < (INTV)(int)(end - j));
+    if (pts->min_gap > 0) {
+      const UINTV gap = abs_diff(VLOAD(0, pts->scan + j), (UINTV)scan_i);
+      ok &= TO_LONGV(gap >= (UINTV)pts->min_gap);
+    }
+    if (!pts->isotropic && !any(ok)) continue;  // skip the costly Gaussian; exp is cheap
+    REALV g;
+    if (pts->isotropic) {
+      g = exp(d2 * minus_half_inv_s2);
+    } else {
+      __global const REAL* c = pts->cov;
+      const REAL s2 = pts->s2;
+      g = gaussian_of_s_v(
+          dx, dy, dz, c[i] + VLOAD(0, c + j) + s2, c[n + i] + VLOAD(0, c + n + j),
+          c[2 * n + i] + VLOAD(0, c + 2 * n + j), c[3 * n + i] + VLOAD(0, c + 3 * n + j) + s2,
+          c[4 * n + i] + VLOAD(0, c + 4 * n + j), c[5 * n + i] + VLOAD(0, c + 5 * n + j) + s2);
+    }
+    const REALV zero = 0;
+    g = select(zero, g, ok);
+    if (pts->taper) {
+      const REALV u = 1 - d2 * inv_r2, w = select(zero, u * u, ok);
+      acc->sum += w * g;
+      acc->weight += w;
+    } else {
+      acc->sum += g;
+    }
+    acc->count -= ok;  // true lanes are -1
+  }
+}
+// The grid's geometry: cell (cx, cy, cz) spans [lo + (c - SPLIT) h, lo + (c - SPLIT + 1) h) on
+// each axis, with the sorted cell keys, their point ranges and their rows.
+typedef struct {
+  REAL lo_x, lo_y, lo_z, h;
+  __global const ulong* keys;
+  __global const uint* cell_start;
+  __global const uint2* rows;
+} Grid;
+
+// First index in [begin, end) whose x (the first block of p) is >= x, or end.
+inline uint first_x_at_least(__global const REAL* p, uint begin, uint end, const REAL x) {
+  while (begin < end) {
+    const uint mid = begin + (end - begin) / 2;
+    if (p[mid] < x)
+      begin = mid + 1;
+    else
+      end = mid;
+  }
+  return begin;
+}
+
+// Distance from v to the cell interval of index c along one axis (0 inside).
+inline REAL gap_to_cell(const REAL v, const long c, const REAL lo, const REAL h) {
+  const REAL a = lo + (c - SPLIT) * h, b = a + h;
+  return v < a ? a - v : (v > b ? v - b : 0);
+}
+
+// Point i's partners within r: with `only_after`, only partners after i in cell order, so each pair
+// is met once over all points; otherwise all but i itself.
+inline void visit_partners(const Points* pts, const Grid* g, const uint i, const uint c,
+                           const int only_after, Lanes* acc) {
+  const uint n = pts->stride;
+  const REAL px = pts->p[i], py = pts->p[n + i], pz = pts->p[2 * n + i];
+  const ulong key = g->keys[c];
+  const long cy = key_y(key), cz = key_z(key);  // the rows span x already
+  const REAL r2 = pts->r2, h = g->h;
+  const REAL slack = 1e-7 * h;  // rounding at cell faces must never prune a partner within r
+  for (long dz = -SPLIT; dz <= SPLIT; ++dz) {
+    const REAL ez = max(gap_to_cell(pz, cz + dz, g->lo_z, h) - slack, (REAL)0);
+    if (ez * ez > r2) continue;
+    for (long dy = -SPLIT; dy <= SPLIT; ++dy) {
+      const REAL ey = max(gap_to_cell(py, cy + dy, g->lo_y, h) - slack, (REAL)0);
+      const REAL e2 = ey * ey + ez * ez;
+      if (e2 > r2) continue;
+      const REAL w = sqrt(r2 - e2) + slack;
+      const uint2 row = g->rows[SPAN * SPAN * c + (dz + SPLIT) * SPAN + (dy + SPLIT)];
+      if (row.x == row.y) continue;
+      // The row's points ascend in x (cells by x, points by x within a cell).
+      const uint run_begin = g->cell_start[row.x], run_end = g->cell_start[row.y];
+      const uint b = first_x_at_least(pts->p, run_begin, run_end, px - w);
+      const uint e = first_x_at_least(pts->p, b, run_end, nextafter(px + w, (REAL)INFINITY));
+      if (only_after) {
+        accumulate(pts, i, max(b, i + 1), e, acc);
+      } else {
+        accumulate(pts, i, b, min(e, i), acc);
+        accumulate(pts, i, max(b, i + 1), e, acc);
+      }
+    }
+  }
+}
+
+inline Points make_points(__global const REAL* p, __global const REAL* cov,
+                          __global const uint* scan, const uint stride, const REAL r2,
+                          const REAL s2, const uint min_gap, const int isotropic, const int taper) {
+  Points pts = {p, cov, scan, stride, r2, s2, min_gap, isotropic, taper};
+  return pts;
+}
+
+inline Grid make_grid(const REAL lo_x, const REAL lo_y, const REAL lo_z, const REAL h,
+                      __global const ulong* keys, __global const uint* cell_start,
+                      __global const uint2* rows) {
+  Grid g = {lo_x, lo_y, lo_z, h, keys, cell_start, rows};
+  return g;
+}
+
+// N(0; s2 I), the common normalisation of the isotropic sums.
+inline REAL isotropic_norm(const REAL s2) { return 1.0 / sqrt(TWO_PI_CUBED * s2 * s2 * s2); }
+
+#define GRID_KERNEL_ARGS                                                                  \
+  __global const REAL *p, __global const REAL *cov, __global const uint *scan,            \
+      __global const ulong *cell_keys, __global const uint *cell_start,                   \
+      __global const uint2 *rows, __global const uint *point_cell, const uint n_points,   \
+      const uint stride, const REAL lo_x, const REAL lo_y, const REAL lo_z, const REAL h, \
+      const REAL r2, const REAL s2, const uint min_gap, const int isotropic, const int taper
+
 __kernel __attribute__((reqd_work_group_size(WG, 1, 1))) void grid_sum(
-    __global const REAL* p, __global const REAL* cov, __global const uint* scan,
-    __global const ulong* cell_keys, __global const uint* cell_start,
-    __global const uint* point_cell, const uint n_points, const int n_cells, const REAL r2,
-    const REAL s2, const uint min_gap, const int isotropic, const int taper,
-    __global REAL* partial_sums, __global REAL* partial_weights, __global uint* partial_counts,
-    __global REAL* partial_self) {
+    GRID_KERNEL_ARGS, __global REAL* partial_sums, __global REAL* partial_weights,
+    __global uint* partial_counts, __global REAL* partial_self) {
   __local REAL sums[WG], weights[WG];
   __local uint counts[WG];
   const uint i = get_global_id(0);
   REAL sum = 0, weight = 0, self = 0;
   uint count = 0;
   if (i < n_points) {
-    const uint c = point_cell[i];
-    accumulate(p, cov, scan, i, i + 1, cell_start[c + 1], r2, s2, min_gap, isotropic, taper, &sum,
-               &weight, &count);
-    const ulong key = cell_keys[c];
-    const long cx = (long)(key & KEY_MASK), cy = (long)((key >> KEY_BITS) & KEY_MASK),
-               cz = (long)(key >> (2 * KEY_BITS));
-    for (int s = 0; s < 13; ++s) {
-      const int n = find_cell(cell_keys, n_cells,
-                              cell_key(cx + kStencil[s][0], cy + kStencil[s][1],
-                                       cz + kStencil[s][2]));
-      if (n >= 0) {
-        accumulate(p, cov, scan, i, cell_start[n], cell_start[n + 1], r2, s2, min_gap, isotropic,
-                   taper, &sum, &weight, &count);
-      }
-    }
-    const REAL norm = 1.0 / sqrt(TWO_PI_CUBED * s2 * s2 * s2);  // N(0; s2 I)
+    const Points pts = make_points(p, cov, scan, stride, r2, s2, min_gap, isotropic, taper);
+    const Grid grid = make_grid(lo_x, lo_y, lo_z, h, cell_keys, cell_start, rows);
+    Lanes acc = {0, 0, 0};
+    visit_partners(&pts, &grid, i, point_cell[i], 1, &acc);
+    sum = lane_sum(acc.sum);
+    weight = lane_sum(acc.weight);
+    count = lane_count(acc.count);
+    const REAL norm = isotropic_norm(s2);
     if (isotropic) sum *= norm;
     if (!taper) weight = count;
-    if (min_gap == 0) self = isotropic ? norm : gaussian(0, 0, 0, cov + 6 * i, cov + 6 * i, s2);
+    if (min_gap == 0) {
+      self = isotropic ? norm
+                       : gaussian_of_s(0, 0, 0, 2 * cov[i] + s2, 2 * cov[stride + i],
+                                       2 * cov[2 * stride + i], 2 * cov[3 * stride + i] + s2,
+                                       2 * cov[4 * stride + i], 2 * cov[5 * stride + i] + s2);
+    }
   }
   const uint groups = get_num_groups(0);
   reduce_group(sums, weights, counts, sum, weight, count, partial_sums, partial_weights,
@@ -96,50 +263,27 @@ __kernel __attribute__((reqd_work_group_size(WG, 1, 1))) void grid_sum(
                partial_counts + groups);
 }
 
-// The per-point mean: every point averages the (weighted) Gaussians over its own partners, over
-// the full 27-cell stencil, so each pair is met twice, once from each end. Group sums: sum of the
-// point means, number of points with a partner, partner count (twice the pairs).
+// The per-point mean: every point averages the (weighted) Gaussians over its own partners, so
+// each pair is met twice, once from each end. Group sums: sum of the point means, number of
+// points with a partner, partner count (twice the pairs).
 __kernel __attribute__((reqd_work_group_size(WG, 1, 1))) void grid_point_mean(
-    __global const REAL* p, __global const REAL* cov, __global const uint* scan,
-    __global const ulong* cell_keys, __global const uint* cell_start,
-    __global const uint* point_cell, const uint n_points, const int n_cells, const REAL r2,
-    const REAL s2, const uint min_gap, const int isotropic, const int taper,
-    __global REAL* partial_sums, __global REAL* partial_weights, __global uint* partial_counts) {
+    GRID_KERNEL_ARGS, __global REAL* partial_sums, __global REAL* partial_weights,
+    __global uint* partial_counts) {
   __local REAL sums[WG], weights[WG];
   __local uint counts[WG];
   const uint i = get_global_id(0);
   REAL mean = 0, used = 0;
   uint count = 0;
   if (i < n_points) {
-    const uint c = point_cell[i];
-    REAL sum = 0, weight = 0;
-    const ulong key = cell_keys[c];
-    const long cx = (long)(key & KEY_MASK), cy = (long)((key >> KEY_BITS) & KEY_MASK),
-               cz = (long)(key >> (2 * KEY_BITS));
-    for (int dz = -1; dz <= 1; ++dz) {
-      for (int dy = -1; dy <= 1; ++dy) {
-        for (int dx = -1; dx <= 1; ++dx) {
-          const int n = (dx | dy | dz) == 0
-                            ? (int)c
-                            : find_cell(cell_keys, n_cells, cell_key(cx + dx, cy + dy, cz + dz));
-          if (n < 0) continue;
-          // Split the own cell around i so that i is not its own partner.
-          const uint begin = cell_start[n], end = cell_start[n + 1];
-          if (n == (int)c) {
-            accumulate(p, cov, scan, i, begin, i, r2, s2, min_gap, isotropic, taper, &sum,
-                       &weight, &count);
-            accumulate(p, cov, scan, i, i + 1, end, r2, s2, min_gap, isotropic, taper, &sum,
-                       &weight, &count);
-          } else {
-            accumulate(p, cov, scan, i, begin, end, r2, s2, min_gap, isotropic, taper, &sum,
-                       &weight, &count);
-          }
-        }
-      }
-    }
+    const Points pts = make_points(p, cov, scan, stride, r2, s2, min_gap, isotropic, taper);
+    const Grid grid = make_grid(lo_x, lo_y, lo_z, h, cell_keys, cell_start, rows);
+    Lanes acc = {0, 0, 0};
+    visit_partners(&pts, &grid, i, point_cell[i], 0, &acc);
+    REAL sum = lane_sum(acc.sum), weight = lane_sum(acc.weight);
+    count = lane_count(acc.count);
     if (!taper) weight = count;
     if (count > 0 && weight > 0) {
-      if (isotropic) sum *= 1.0 / sqrt(TWO_PI_CUBED * s2 * s2 * s2);
+      if (isotropic) sum *= isotropic_norm(s2);
       mean = sum / weight;
       used = 1;
     }

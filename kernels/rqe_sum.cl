@@ -1,5 +1,6 @@
 // Gaussian pair sum of the Renyi quadratic entropy.
-// The host prepends: REAL (double), WG (work-group size), ITEMS (pairs per work-item).
+// The host prepends: REAL (double), REALV and VW (its vector type and width), WG (work-group
+// size), ITEMS (pairs per work-item).
 // Points: p (3 per point), cov (upper triangle xx xy xz yy yz zz per point), scan (index of the
 // point's scan). Pairs whose scans are fewer than min_gap apart are skipped.
 // Each work-group writes one partial sum and count; the host adds them in order, so the result is
@@ -9,18 +10,26 @@
 
 #define TWO_PI_CUBED 248.05021344239853
 
-// N(d; S), S = A + B + s2 I, with the inverse from the adjugate.
+// N(d; S) for S = (xx xy xz; xy yy yz; xz yz zz), with the inverse from the adjugate. One body
+// for the scalar type and the vector type of the grid kernels (REALV, VW lanes).
+#define DEFINE_GAUSSIAN_OF_S(NAME, T)                                                     \
+  inline T NAME(T dx, T dy, T dz, T xx, T xy, T xz, T yy, T yz, T zz) {                   \
+    const T c_xx = yy * zz - yz * yz, c_xy = xz * yz - xy * zz, c_xz = xy * yz - xz * yy; \
+    const T c_yy = xx * zz - xz * xz, c_yz = xy * xz - xx * yz, c_zz = xx * yy - xy * xy; \
+    const T det = xx * c_xx + xy * c_xy + xz * c_xz;                                      \
+    const T quad = dx * (c_xx * dx + c_xy * dy + c_xz * dz) +                             \
+                   dy * (c_xy * dx + c_yy * dy + c_yz * dz) +                             \
+                   dz * (c_xz * dx + c_yz * dy + c_zz * dz);                              \
+    return exp(-0.5 * quad / det) / sqrt(TWO_PI_CUBED * det);                             \
+  }
+DEFINE_GAUSSIAN_OF_S(gaussian_of_s, REAL)
+DEFINE_GAUSSIAN_OF_S(gaussian_of_s_v, REALV)
+
+// N(d; S), S = A + B + s2 I (A, B: upper triangles xx xy xz yy yz zz).
 inline REAL gaussian(REAL dx, REAL dy, REAL dz, __global const REAL* A, __global const REAL* B,
                      REAL s2) {
-  const REAL xx = A[0] + B[0] + s2, xy = A[1] + B[1], xz = A[2] + B[2];
-  const REAL yy = A[3] + B[3] + s2, yz = A[4] + B[4], zz = A[5] + B[5] + s2;
-  const REAL c_xx = yy * zz - yz * yz, c_xy = xz * yz - xy * zz, c_xz = xy * yz - xz * yy;
-  const REAL c_yy = xx * zz - xz * xz, c_yz = xy * xz - xx * yz, c_zz = xx * yy - xy * xy;
-  const REAL det = xx * c_xx + xy * c_xy + xz * c_xz;
-  const REAL quad = dx * (c_xx * dx + c_xy * dy + c_xz * dz) +
-                    dy * (c_xy * dx + c_yy * dy + c_yz * dz) +
-                    dz * (c_xz * dx + c_yz * dy + c_zz * dz);
-  return exp(-0.5 * quad / det) / sqrt(TWO_PI_CUBED * det);
+  return gaussian_of_s(dx, dy, dz, A[0] + B[0] + s2, A[1] + B[1], A[2] + B[2], A[3] + B[3] + s2,
+                       A[4] + B[4], A[5] + B[5] + s2);
 }
 
 inline uint scan_gap(const uint a, const uint b) { return a > b ? a - b : b - a; }

@@ -324,6 +324,32 @@ TEST(OpenCl, DeviceGridMatchesBruteForce) {
   EXPECT_THROW(make_cpu_backend()->grid_sum(WorldCloud{}, {0.1, 0.1}), Error);
 }
 
+// Points on the grid's cell faces, pairs a hair inside and outside the radius: the device grid
+// prunes rows and cells by their distance to each point, so rounding at the faces must not drop
+// a pair.
+TEST(OpenCl, DeviceGridKeepsPairsAtCellFaces) {
+  const double r = 0.1;
+  std::mt19937 rng(11);
+  std::uniform_real_distribution<double> jitter(-1e-12, 1e-12);
+  WorldCloud cloud;
+  for (int z = 0; z < 3; ++z) {
+    for (int y = 0; y < 9; ++y) {
+      for (int x = 0; x < 9; ++x) {
+        // Spacing r / 2, a fraction of the cell edge: many points sit on cell faces.
+        cloud.p_G.emplace_back(0.5 * r * x + jitter(rng), 0.5 * r * y + jitter(rng),
+                               0.5 * r * z + jitter(rng));
+        cloud.cov.push_back({0, 0, 0, 0, 0, 0});
+        cloud.scan.push_back(static_cast<std::uint32_t>(cloud.scan.size()));
+      }
+    }
+  }
+  const KernelSums got = make_opencl_backend()->grid_sum(cloud, {r, 0.03});
+  const Brute want = brute_force(cloud, r, 0.03);
+  EXPECT_EQ(got.pairs, want.pairs);
+  EXPECT_GT(want.pairs, 2000u);
+  EXPECT_NEAR(got.pair_sum, want.pair_sum, 1e-11 * want.pair_sum);
+}
+
 TEST(OpenCl, DeviceGridAndPairListAgree) {
   const Scene scene = corridor_scene(80, 300);
   CostOptions options;

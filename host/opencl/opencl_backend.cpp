@@ -19,6 +19,12 @@ namespace rqecal {
 namespace {
 
 constexpr int kItemsPerWorkItem = 16;
+// Partners per vector step in the grid kernels: 8 doubles fill an AVX-512 register; narrower
+// hardware splits the vector.
+constexpr int kVectorWidth = 8;
+// Grid cells per neighbour radius (SPLIT in rqe_grid.cl). Finer cells prune more candidates but
+// cost more rows per point: 1 measured fastest (2 and 3 slower, bench/RESULTS.md).
+constexpr int kGridSplit = 1;
 
 const char* cl_error_name(cl_int code) {
   switch (code) {
@@ -116,8 +122,11 @@ std::shared_ptr<Runtime> runtime_for(const cl::Device& device, int work_group_si
   // rqe_grid.cl uses the helpers of rqe_sum.cl, so one program holds both.
   const std::string source =
       opencl::embedded_kernels().at("rqe_sum.cl") + opencl::embedded_kernels().at("rqe_grid.cl");
-  const std::string defines = "#define REAL double\n#define WG " + std::to_string(work_group_size) +
-                              "\n#define ITEMS " + std::to_string(kItemsPerWorkItem) + "\n";
+  const std::string defines =
+      "#define REAL double\n#define REALV double" + std::to_string(kVectorWidth) + "\n#define VW " +
+      std::to_string(kVectorWidth) + "\n#define WG " + std::to_string(work_group_size) +
+      "\n#define ITEMS " + std::to_string(kItemsPerWorkItem) + "\n#define SPLIT " +
+      std::to_string(kGridSplit) + "\n";
   const std::string key = std::to_string(reinterpret_cast<std::uintptr_t>(device())) + "|" +
                           defines + "|" + std::to_string(std::hash<std::string>{}(source));
   static std::mutex mutex;
@@ -141,51 +150,70 @@ std::shared_ptr<Runtime> runtime_for(const cl::Device& device, int work_group_si
   return rt;
 }
 
-// Points sorted by the cell of a uniform grid with cell edge = radius, as rqe_grid.cl reads them.
+// Points sorted by the cell of a uniform grid with cell edge h = radius / kGridSplit, as
+// rqe_grid.cl reads them: coordinates and covariances as blocks of `stride` (structure of arrays,
+// padded by one vector). Cell (cx, cy, cz) spans [lo + (c - kGridSplit) h, ... + h) per axis.
 struct CellGrid {
   static constexpr int kKeyBits = 21;  // per axis, as KEY_BITS in rqe_grid.cl
-  std::vector<std::pair<std::uint64_t, std::uint32_t>> order;  // (cell key, point)
-  std::vector<double> p, cov;                                  // in cell order
-  std::vector<cl_uint> scan;                                   // in cell order
-  std::vector<cl_ulong> cell_keys;                             // sorted, unique
-  std::vector<cl_uint> cell_start;                             // cell c: [start[c], start[c+1])
+  struct Entry {
+    std::uint64_t key;
+    double x;
+    std::uint32_t point;
+    bool operator<(const Entry& o) const {
+      return key != o.key ? key < o.key : x != o.x ? x < o.x : point < o.point;
+    }
+  };
+  std::vector<Entry> order;         // by cell, then x, then point: each row of cells ascends in x
+  std::size_t stride = 0;           // points + kVectorWidth
+  std::vector<double> p, cov;       // in cell order
+  std::vector<cl_uint> scan;        // in cell order, padded
+  std::vector<cl_ulong> cell_keys;  // sorted, unique
+  std::vector<cl_uint> cell_start;  // cell c: [start[c], start[c+1])
   std::vector<cl_uint> point_cell;
+  Eigen::Vector3d lo;
+  double h = 0;
   bool isotropic = true;  // every covariance is zero: the kernel needs no cov buffer
 
   void build(const WorldCloud& cloud, double radius) {
-    Eigen::Vector3d lo = cloud.p_G.front();
+    lo = cloud.p_G.front();
     for (const auto& x : cloud.p_G) lo = lo.cwiseMin(x);
-    const double limit = static_cast<double>((1ULL << kKeyBits) - 2);
+    h = radius / kGridSplit;
+    const double limit = static_cast<double>((1ULL << kKeyBits) - 1 - 2 * kGridSplit);
     isotropic = std::all_of(cloud.cov.begin(), cloud.cov.end(),
                             [](const SymMat3& c) { return c == SymMat3{0, 0, 0, 0, 0, 0}; });
     order.resize(cloud.size());
     for (std::size_t i = 0; i < cloud.size(); ++i) {
-      // +1 keeps the stencil's -1 neighbours non-negative.
-      const Eigen::Vector3d c = ((cloud.p_G[i] - lo) / radius).array().floor() + 1.0;
+      // The offset keeps the rows kGridSplit below a cell non-negative; as floor((p - lo) / h)
+      // in rqe_grid.cl.
+      const Eigen::Vector3d c =
+          ((cloud.p_G[i] - lo).array() / h).floor() + static_cast<double>(kGridSplit);
       if (!(c.maxCoeff() < limit)) {
         throw Error(
-            "OpenCL grid: the cloud spans more than 2^21 cells of the radius per axis; "
+            "OpenCL grid: the cloud spans more than 2^21 cells of half the radius per axis; "
             "use a larger radius or the FLANN pair list (--neighbours flann)");
       }
       const auto key = (static_cast<std::uint64_t>(c.z()) << (2 * kKeyBits)) |
                        (static_cast<std::uint64_t>(c.y()) << kKeyBits) |
                        static_cast<std::uint64_t>(c.x());
-      order[i] = {key, static_cast<std::uint32_t>(i)};
+      order[i] = {key, cloud.p_G[i].x(), static_cast<std::uint32_t>(i)};
     }
     std::sort(order.begin(), order.end());  // ties by point index: deterministic
-    p.resize(3 * cloud.size());
-    cov.resize(6 * cloud.size());
-    scan.resize(cloud.size());
+    stride = cloud.size() + kVectorWidth;
+    p.assign(3 * stride, 0.0);
+    cov.assign(isotropic ? 0 : 6 * stride, 0.0);
+    scan.assign(stride, 0);
     cell_keys.clear();
     cell_start.clear();
     point_cell.resize(cloud.size());
     for (std::size_t n = 0; n < order.size(); ++n) {
-      const std::uint32_t i = order[n].second;
-      std::copy_n(cloud.p_G[i].data(), 3, &p[3 * n]);
-      if (!isotropic) std::copy_n(cloud.cov[i].data(), 6, &cov[6 * n]);
+      const std::uint32_t i = order[n].point;
+      for (int a = 0; a < 3; ++a) p[a * stride + n] = cloud.p_G[i][a];
+      if (!isotropic) {
+        for (int a = 0; a < 6; ++a) cov[a * stride + n] = cloud.cov[i][a];
+      }
       scan[n] = cloud.scan[i];
-      if (cell_keys.empty() || cell_keys.back() != order[n].first) {
-        cell_keys.push_back(order[n].first);
+      if (cell_keys.empty() || cell_keys.back() != order[n].key) {
+        cell_keys.push_back(order[n].key);
         cell_start.push_back(static_cast<cl_uint>(n));
       }
       point_cell[n] = static_cast<cl_uint>(cell_keys.size() - 1);
@@ -212,6 +240,7 @@ class OpenClBackend final : public CostBackend {
       self_kernel_ = cl::Kernel(rt_->program, "self_sum");
       grid_kernel_ = cl::Kernel(rt_->program, "grid_sum");
       point_mean_kernel_ = cl::Kernel(rt_->program, "grid_point_mean");
+      rows_kernel_ = cl::Kernel(rt_->program, "cell_rows");
       device_name_ = rt_->device.getInfo<CL_DEVICE_NAME>();
     } catch (const cl::Error& e) {
       fail(e);
@@ -231,23 +260,27 @@ class OpenClBackend final : public CostBackend {
     try {
       grid_.build(cloud, params.radius);
       const auto n_points = static_cast<cl_uint>(cloud.size());
-      const auto n_cells = static_cast<cl_int>(grid_.cell_keys.size());
-      const std::size_t point_bytes = cloud.size() * 3 * sizeof(double);
-      const std::size_t cov_bytes = cloud.size() * 6 * sizeof(double);
-      const std::size_t scan_bytes = cloud.size() * sizeof(cl_uint);
-      write(&points_, &points_capacity_, grid_.p.data(), point_bytes);
+      const auto n_cells = static_cast<cl_uint>(grid_.cell_keys.size());
+      write(&points_, &points_capacity_, grid_.p.data(), grid_.p.size() * sizeof(double));
       if (grid_.isotropic) {  // the kernel never reads it; it only needs a buffer to bind
         reserve(&covariances_, &covariances_capacity_, 64, CL_MEM_READ_ONLY);
       } else {
-        write(&covariances_, &covariances_capacity_, grid_.cov.data(), cov_bytes);
+        write(&covariances_, &covariances_capacity_, grid_.cov.data(),
+              grid_.cov.size() * sizeof(double));
       }
-      write(&scans_, &scans_capacity_, grid_.scan.data(), scan_bytes);
+      write(&scans_, &scans_capacity_, grid_.scan.data(), grid_.scan.size() * sizeof(cl_uint));
       write(&cell_keys_, &cell_keys_capacity_, grid_.cell_keys.data(),
             grid_.cell_keys.size() * sizeof(cl_ulong));
       write(&cell_start_, &cell_start_capacity_, grid_.cell_start.data(),
             grid_.cell_start.size() * sizeof(cl_uint));
       write(&point_cell_, &point_cell_capacity_, grid_.point_cell.data(),
             grid_.point_cell.size() * sizeof(cl_uint));
+      constexpr std::size_t kRowsPerCell = (2 * kGridSplit + 1) * (2 * kGridSplit + 1);
+      reserve(&rows_, &rows_capacity_, kRowsPerCell * grid_.cell_keys.size() * sizeof(cl_uint2),
+              CL_MEM_READ_WRITE);
+      set_args(rows_kernel_, cell_keys_, n_cells, rows_);
+      rt_->queue.enqueueNDRangeKernel(rows_kernel_, cl::NullRange,
+                                      cl::NDRange(grid_.cell_keys.size()), cl::NullRange);
       const std::size_t groups = (cloud.size() + wg_ - 1) / wg_;
       reserve(&partial_sums_, &partial_sums_capacity_, groups * sizeof(double), CL_MEM_WRITE_ONLY);
       reserve(&partial_self_, &partial_self_capacity_, groups * sizeof(double), CL_MEM_WRITE_ONLY);
@@ -257,10 +290,12 @@ class OpenClBackend final : public CostBackend {
               CL_MEM_WRITE_ONLY);
       cl::Kernel& k = params.per_point ? point_mean_kernel_ : grid_kernel_;
       const auto bind = [&](const auto&... outputs) {
-        set_args(k, points_, covariances_, scans_, cell_keys_, cell_start_, point_cell_, n_points,
-                 n_cells, params.radius * params.radius, 2 * params.sigma * params.sigma,
-                 static_cast<cl_uint>(params.min_scan_gap), static_cast<cl_int>(grid_.isotropic),
-                 static_cast<cl_int>(params.taper), outputs...);
+        set_args(k, points_, covariances_, scans_, cell_keys_, cell_start_, rows_, point_cell_,
+                 n_points, static_cast<cl_uint>(grid_.stride), grid_.lo.x(), grid_.lo.y(),
+                 grid_.lo.z(), grid_.h, params.radius * params.radius,
+                 2 * params.sigma * params.sigma, static_cast<cl_uint>(params.min_scan_gap),
+                 static_cast<cl_int>(grid_.isotropic), static_cast<cl_int>(params.taper),
+                 outputs...);
       };
       if (params.per_point) {
         bind(partial_sums_, partial_weights_, partial_counts_);
@@ -402,10 +437,12 @@ class OpenClBackend final : public CostBackend {
 
   int wg_;
   std::shared_ptr<Runtime> rt_;
-  cl::Kernel pair_kernel_, self_kernel_, grid_kernel_, point_mean_kernel_;
+  cl::Kernel pair_kernel_, self_kernel_, grid_kernel_, point_mean_kernel_, rows_kernel_;
   std::string device_name_;
   cl::Buffer points_, covariances_, first_, second_, partial_sums_, partial_counts_;
   cl::Buffer scans_, cell_keys_, cell_start_, point_cell_, partial_self_, partial_weights_;
+  cl::Buffer rows_;
+  std::size_t rows_capacity_ = 0;
   std::size_t scans_capacity_ = 0, cell_keys_capacity_ = 0, cell_start_capacity_ = 0,
               point_cell_capacity_ = 0, partial_self_capacity_ = 0, partial_weights_capacity_ = 0;
   CellGrid grid_;
