@@ -28,8 +28,8 @@ const SimLog& room_log(int seconds) {
 enum class Setup {
   kPaper,       // the paper's sum, r = 0.15 m, no pose covariance
   kCovariance,  // the paper's sum with pose covariances (1 cm, 0.2 deg) propagated to the points
-  kCalibrate,   // rqecal calibrate's default cost: per-point mean, taper, scan gap 20, r = 3 sqrt2
-                // sigma
+  kCalibrate,   // rqecal calibrate's default: per-point mean, taper, scan gap 20, r = 3 sqrt2 sigma
+  kSparse,      // the paper's sum with r = 5 cm: ~40 pairs per point, as on a faster platform
 };
 
 CostOptions options_for(Setup setup) {
@@ -44,6 +44,9 @@ CostOptions options_for(Setup setup) {
     options.taper = true;
     options.min_scan_gap = 20;
     options.radius = 3 * std::sqrt(2.0) * options.sigma;
+  } else if (setup == Setup::kSparse) {
+    options.radius = 0.05;
+    options.sigma = options.radius / (3 * std::sqrt(2.0));
   }
   return options;
 }
@@ -79,6 +82,9 @@ void BM_Evaluate_OpenClGrid_Covariance(benchmark::State& s) {
 void BM_Evaluate_OpenClGrid_Calibrate(benchmark::State& s) {
   run(s, "opencl", true, 0, Setup::kCalibrate);
 }
+void BM_Evaluate_OpenClGrid_Sparse(benchmark::State& s) {
+  run(s, "opencl", true, 0, Setup::kSparse);
+}
 // With a neighbour-list skin, at a fixed calibration: projection and pair sum only, as in the
 // late iterations of a search when no point has moved beyond half the skin.
 void BM_Reuse_Cpu(benchmark::State& s) { run(s, "cpu", false, 0.05); }
@@ -99,6 +105,7 @@ BENCHMARK(BM_Evaluate_OpenClGrid_Calibrate)
     ->Arg(10)
     ->Unit(benchmark::kMillisecond)
     ->UseRealTime();
+BENCHMARK(BM_Evaluate_OpenClGrid_Sparse)->Arg(26)->Unit(benchmark::kMillisecond)->UseRealTime();
 BENCHMARK(BM_Reuse_Cpu)->Arg(2)->Arg(10)->Unit(benchmark::kMillisecond)->UseRealTime();
 BENCHMARK(BM_Reuse_OpenClList)->Arg(2)->Arg(10)->Unit(benchmark::kMillisecond)->UseRealTime();
 

@@ -1,57 +1,18 @@
 // Gaussian pair sum with the neighbour search on the device. Points are sorted by the cell of a
-// uniform grid of edge h = r / SPLIT, cells by key (z, y, x) and points by x within a cell, so
-// the cells of one row (fixed y and z) and their points lie side by side in ascending x. One
-// work-item per point visits the (2 SPLIT + 1)^2 rows around its cell, skips those farther than
-// r in y and z, and in each binary-searches the x window that can hold partners: one run of
-// consecutive points, read VW at a time. On the simulated room this tests 2.3 candidates per
-// counted pair, where a 3 x 3 x 3 stencil of whole cells tests 4 (bench/RESULTS.md).
-// cell_rows() tabulates each cell's rows first.
-// The host prepends: REAL (double), REALV and VW (vector type and width), WG (work-group size),
-// SPLIT (cells per radius). Shares gaussian_of_s() and reduce_group() with rqe_sum.cl, compiled
-// in front of this file.
+// uniform grid of edge r, cells by key (z, y, x) and points by x within a cell, so the three
+// cells of a row (fixed y and z) around a cell hold one run of points in ascending x. The host
+// tabulates each cell's 3 x 3 rows as point ranges. One work-item per point skips rows farther
+// than r in y and z and binary-searches, in each other row, the x window that can hold partners:
+// one run of consecutive points, read VW at a time. On the simulated room this tests 2.3
+// candidates per counted pair, where the 27 whole cells test 4 (bench/RESULTS.md).
+// The host prepends: REAL (double), REALV and VW (vector type and width), WG (work-group size).
+// Shares gaussian_of_s() and reduce_group() with rqe_sum.cl, compiled in front of this file.
 
 #define KEY_BITS 21
 #define KEY_MASK ((1UL << KEY_BITS) - 1UL)
-#define SPAN (2 * SPLIT + 1)
 
-inline ulong cell_key(long cx, long cy, long cz) {
-  return ((ulong)cz << (2 * KEY_BITS)) | ((ulong)cy << KEY_BITS) | (ulong)cx;
-}
-inline long key_x(const ulong key) { return (long)(key & KEY_MASK); }
 inline long key_y(const ulong key) { return (long)((key >> KEY_BITS) & KEY_MASK); }
 inline long key_z(const ulong key) { return (long)(key >> (2 * KEY_BITS)); }
-
-// First index in [begin, end) of the sorted keys whose key is >= `key`, or end.
-inline uint first_key_at_least(__global const ulong* keys, uint begin, uint end, const ulong key) {
-  while (begin < end) {
-    const uint mid = begin + (end - begin) / 2;
-    if (keys[mid] < key)
-      begin = mid + 1;
-    else
-      end = mid;
-  }
-  return begin;
-}
-
-// For every cell and row offset (dy, dz) in [-SPLIT, SPLIT]^2: the cells of that row with x
-// within SPLIT of the cell's, as a range [first, last) of cell indices. One work-item per cell,
-// once per evaluation, so the pair kernels do no searching among all cells.
-__kernel void cell_rows(__global const ulong* cell_keys, const uint n_cells, __global uint2* rows) {
-  const uint c = get_global_id(0);
-  if (c >= n_cells) return;
-  const ulong key = cell_keys[c];
-  const long cx = key_x(key), cy = key_y(key), cz = key_z(key);
-  uint k = 0;
-  for (long dz = -SPLIT; dz <= SPLIT; ++dz) {
-    for (long dy = -SPLIT; dy <= SPLIT; ++dy, ++k) {
-      const uint first =
-          first_key_at_least(cell_keys, 0, n_cells, cell_key(cx - SPLIT, cy + dy, cz + dz));
-      const uint last =
-          first_key_at_least(cell_keys, first, n_cells, cell_key(cx + SPLIT, cy + dy, cz + dz) + 1);
-      rows[SPAN * SPAN * c + k] = (uint2)(first, last);
-    }
-  }
-}
 
 #define CAT(a, b) a##b
 #define XCAT(a, b) CAT(a, b)
@@ -144,12 +105,12 @@ inline void accumulate(const Points* pts, const uint i, const uint begin, const 
     acc->count -= ok;  // true lanes are -1
   }
 }
-// The grid's geometry: cell (cx, cy, cz) spans [lo + (c - SPLIT) h, lo + (c - SPLIT + 1) h) on
-// each axis, with the sorted cell keys, their point ranges and their rows.
+// The grid's geometry: cell (cx, cy, cz) spans [lo + (c - 1) h, lo + c h) on each axis (h = r),
+// with the sorted cell keys and each cell's nine rows (dz, dy in -1..1, dz major) as point
+// ranges [begin, end).
 typedef struct {
-  REAL lo_x, lo_y, lo_z, h;
+  REAL lo_y, lo_z, h;
   __global const ulong* keys;
-  __global const uint* cell_start;
   __global const uint2* rows;
 } Grid;
 
@@ -167,40 +128,36 @@ inline uint first_x_at_least(__global const REAL* p, uint begin, uint end, const
 
 // Distance from v to the cell interval of index c along one axis (0 inside).
 inline REAL gap_to_cell(const REAL v, const long c, const REAL lo, const REAL h) {
-  const REAL a = lo + (c - SPLIT) * h, b = a + h;
+  const REAL a = lo + (c - 1) * h, b = a + h;
   return v < a ? a - v : (v > b ? v - b : 0);
 }
 
-// Point i's partners within r: with `only_after`, only partners after i in cell order, so each pair
-// is met once over all points; otherwise all but i itself.
+// Point i's partners within r: with `only_after`, only partners after i in cell order, so each
+// pair is met once over all points; otherwise all but i itself.
 inline void visit_partners(const Points* pts, const Grid* g, const uint i, const uint c,
                            const int only_after, Lanes* acc) {
   const uint n = pts->stride;
   const REAL px = pts->p[i], py = pts->p[n + i], pz = pts->p[2 * n + i];
   const ulong key = g->keys[c];
-  const long cy = key_y(key), cz = key_z(key);  // the rows span x already
+  const long cy = key_y(key), cz = key_z(key);
   const REAL r2 = pts->r2, h = g->h;
   const REAL slack = 1e-7 * h;  // rounding at cell faces must never prune a partner within r
-  for (long dz = -SPLIT; dz <= SPLIT; ++dz) {
-    const REAL ez = max(gap_to_cell(pz, cz + dz, g->lo_z, h) - slack, (REAL)0);
-    if (ez * ez > r2) continue;
-    for (long dy = -SPLIT; dy <= SPLIT; ++dy) {
-      const REAL ey = max(gap_to_cell(py, cy + dy, g->lo_y, h) - slack, (REAL)0);
-      const REAL e2 = ey * ey + ez * ez;
-      if (e2 > r2) continue;
-      const REAL w = sqrt(r2 - e2) + slack;
-      const uint2 row = g->rows[SPAN * SPAN * c + (dz + SPLIT) * SPAN + (dy + SPLIT)];
-      if (row.x == row.y) continue;
-      // The row's points ascend in x (cells by x, points by x within a cell).
-      const uint run_begin = g->cell_start[row.x], run_end = g->cell_start[row.y];
-      const uint b = first_x_at_least(pts->p, run_begin, run_end, px - w);
-      const uint e = first_x_at_least(pts->p, b, run_end, nextafter(px + w, (REAL)INFINITY));
-      if (only_after) {
-        accumulate(pts, i, max(b, i + 1), e, acc);
-      } else {
-        accumulate(pts, i, b, min(e, i), acc);
-        accumulate(pts, i, max(b, i + 1), e, acc);
-      }
+  for (int k = 0; k < 9; ++k) {
+    const uint2 row = g->rows[9 * c + k];
+    // Rows below i's (lower z, or same z and lower y) end before i.
+    if (row.x == row.y || (only_after && row.y <= i + 1)) continue;
+    const REAL ez = max(gap_to_cell(pz, cz + k / 3 - 1, g->lo_z, h) - slack, (REAL)0);
+    const REAL ey = max(gap_to_cell(py, cy + k % 3 - 1, g->lo_y, h) - slack, (REAL)0);
+    const REAL e2 = ey * ey + ez * ez;
+    if (e2 > r2) continue;
+    const REAL w = sqrt(r2 - e2) + slack;
+    const uint b = first_x_at_least(pts->p, row.x, row.y, px - w);
+    const uint e = first_x_at_least(pts->p, b, row.y, nextafter(px + w, (REAL)INFINITY));
+    if (only_after) {
+      accumulate(pts, i, max(b, i + 1), e, acc);
+    } else {
+      accumulate(pts, i, b, min(e, i), acc);
+      accumulate(pts, i, max(b, i + 1), e, acc);
     }
   }
 }
@@ -212,22 +169,21 @@ inline Points make_points(__global const REAL* p, __global const REAL* cov,
   return pts;
 }
 
-inline Grid make_grid(const REAL lo_x, const REAL lo_y, const REAL lo_z, const REAL h,
-                      __global const ulong* keys, __global const uint* cell_start,
+inline Grid make_grid(const REAL lo_y, const REAL lo_z, const REAL h, __global const ulong* keys,
                       __global const uint2* rows) {
-  Grid g = {lo_x, lo_y, lo_z, h, keys, cell_start, rows};
+  Grid g = {lo_y, lo_z, h, keys, rows};
   return g;
 }
 
 // N(0; s2 I), the common normalisation of the isotropic sums.
 inline REAL isotropic_norm(const REAL s2) { return 1.0 / sqrt(TWO_PI_CUBED * s2 * s2 * s2); }
 
-#define GRID_KERNEL_ARGS                                                                  \
-  __global const REAL *p, __global const REAL *cov, __global const uint *scan,            \
-      __global const ulong *cell_keys, __global const uint *cell_start,                   \
-      __global const uint2 *rows, __global const uint *point_cell, const uint n_points,   \
-      const uint stride, const REAL lo_x, const REAL lo_y, const REAL lo_z, const REAL h, \
-      const REAL r2, const REAL s2, const uint min_gap, const int isotropic, const int taper
+#define GRID_KERNEL_ARGS                                                                        \
+  __global const REAL *p, __global const REAL *cov, __global const uint *scan,                  \
+      __global const ulong *cell_keys, __global const uint2 *rows,                              \
+      __global const uint *point_cell, const uint n_points, const uint stride, const REAL lo_y, \
+      const REAL lo_z, const REAL h, const REAL r2, const REAL s2, const uint min_gap,          \
+      const int isotropic, const int taper
 
 __kernel __attribute__((reqd_work_group_size(WG, 1, 1))) void grid_sum(
     GRID_KERNEL_ARGS, __global REAL* partial_sums, __global REAL* partial_weights,
@@ -239,7 +195,7 @@ __kernel __attribute__((reqd_work_group_size(WG, 1, 1))) void grid_sum(
   uint count = 0;
   if (i < n_points) {
     const Points pts = make_points(p, cov, scan, stride, r2, s2, min_gap, isotropic, taper);
-    const Grid grid = make_grid(lo_x, lo_y, lo_z, h, cell_keys, cell_start, rows);
+    const Grid grid = make_grid(lo_y, lo_z, h, cell_keys, rows);
     Lanes acc = {0, 0, 0};
     visit_partners(&pts, &grid, i, point_cell[i], 1, &acc);
     sum = lane_sum(acc.sum);
@@ -276,7 +232,7 @@ __kernel __attribute__((reqd_work_group_size(WG, 1, 1))) void grid_point_mean(
   uint count = 0;
   if (i < n_points) {
     const Points pts = make_points(p, cov, scan, stride, r2, s2, min_gap, isotropic, taper);
-    const Grid grid = make_grid(lo_x, lo_y, lo_z, h, cell_keys, cell_start, rows);
+    const Grid grid = make_grid(lo_y, lo_z, h, cell_keys, rows);
     Lanes acc = {0, 0, 0};
     visit_partners(&pts, &grid, i, point_cell[i], 0, &acc);
     REAL sum = lane_sum(acc.sum), weight = lane_sum(acc.weight);

@@ -10,6 +10,7 @@
 #include <functional>
 #include <map>
 #include <mutex>
+#include <thread>
 
 #include "opencl/embedded_kernels.hpp"
 #include "rqecal/backend.hpp"
@@ -22,9 +23,6 @@ constexpr int kItemsPerWorkItem = 16;
 // Partners per vector step in the grid kernels: 8 doubles fill an AVX-512 register; narrower
 // hardware splits the vector.
 constexpr int kVectorWidth = 8;
-// Grid cells per neighbour radius (SPLIT in rqe_grid.cl). Finer cells prune more candidates but
-// cost more rows per point: 1 measured fastest (2 and 3 slower, bench/RESULTS.md).
-constexpr int kGridSplit = 1;
 
 const char* cl_error_name(cl_int code) {
   switch (code) {
@@ -125,8 +123,7 @@ std::shared_ptr<Runtime> runtime_for(const cl::Device& device, int work_group_si
   const std::string defines =
       "#define REAL double\n#define REALV double" + std::to_string(kVectorWidth) + "\n#define VW " +
       std::to_string(kVectorWidth) + "\n#define WG " + std::to_string(work_group_size) +
-      "\n#define ITEMS " + std::to_string(kItemsPerWorkItem) + "\n#define SPLIT " +
-      std::to_string(kGridSplit) + "\n";
+      "\n#define ITEMS " + std::to_string(kItemsPerWorkItem) + "\n";
   const std::string key = std::to_string(reinterpret_cast<std::uintptr_t>(device())) + "|" +
                           defines + "|" + std::to_string(std::hash<std::string>{}(source));
   static std::mutex mutex;
@@ -150,9 +147,9 @@ std::shared_ptr<Runtime> runtime_for(const cl::Device& device, int work_group_si
   return rt;
 }
 
-// Points sorted by the cell of a uniform grid with cell edge h = radius / kGridSplit, as
-// rqe_grid.cl reads them: coordinates and covariances as blocks of `stride` (structure of arrays,
-// padded by one vector). Cell (cx, cy, cz) spans [lo + (c - kGridSplit) h, ... + h) per axis.
+// Points sorted by the cell of a uniform grid with cell edge h = radius, as rqe_grid.cl reads
+// them: coordinates and covariances as blocks of `stride` (structure of arrays, padded by one
+// vector). Cell (cx, cy, cz) spans [lo + (c - 1) h, lo + c h) per axis.
 struct CellGrid {
   static constexpr int kKeyBits = 21;  // per axis, as KEY_BITS in rqe_grid.cl
   struct Entry {
@@ -168,8 +165,9 @@ struct CellGrid {
   std::vector<double> p, cov;       // in cell order
   std::vector<cl_uint> scan;        // in cell order, padded
   std::vector<cl_ulong> cell_keys;  // sorted, unique
-  std::vector<cl_uint> cell_start;  // cell c: [start[c], start[c+1])
+  std::vector<cl_uint> cell_start;  // cell c: points [start[c], start[c+1])
   std::vector<cl_uint> point_cell;
+  std::vector<cl_uint2> rows;  // cell c, row k = 3 (dz + 1) + (dy + 1): points [x, y)
   Eigen::Vector3d lo;
   double h = 0;
   bool isotropic = true;  // every covariance is zero: the kernel needs no cov buffer
@@ -177,19 +175,17 @@ struct CellGrid {
   void build(const WorldCloud& cloud, double radius) {
     lo = cloud.p_G.front();
     for (const auto& x : cloud.p_G) lo = lo.cwiseMin(x);
-    h = radius / kGridSplit;
-    const double limit = static_cast<double>((1ULL << kKeyBits) - 1 - 2 * kGridSplit);
+    h = radius;
+    const double limit = static_cast<double>((1ULL << kKeyBits) - 2);
     isotropic = std::all_of(cloud.cov.begin(), cloud.cov.end(),
                             [](const SymMat3& c) { return c == SymMat3{0, 0, 0, 0, 0, 0}; });
     order.resize(cloud.size());
     for (std::size_t i = 0; i < cloud.size(); ++i) {
-      // The offset keeps the rows kGridSplit below a cell non-negative; as floor((p - lo) / h)
-      // in rqe_grid.cl.
-      const Eigen::Vector3d c =
-          ((cloud.p_G[i] - lo).array() / h).floor() + static_cast<double>(kGridSplit);
+      // +1 keeps the rows below a cell non-negative; as floor((p - lo) / h) in rqe_grid.cl.
+      const Eigen::Vector3d c = ((cloud.p_G[i] - lo).array() / h).floor() + 1.0;
       if (!(c.maxCoeff() < limit)) {
         throw Error(
-            "OpenCL grid: the cloud spans more than 2^21 cells of half the radius per axis; "
+            "OpenCL grid: the cloud spans more than 2^21 cells of the radius per axis; "
             "use a larger radius or the FLANN pair list (--neighbours flann)");
       }
       const auto key = (static_cast<std::uint64_t>(c.z()) << (2 * kKeyBits)) |
@@ -197,7 +193,7 @@ struct CellGrid {
                        static_cast<std::uint64_t>(c.x());
       order[i] = {key, cloud.p_G[i].x(), static_cast<std::uint32_t>(i)};
     }
-    std::sort(order.begin(), order.end());  // ties by point index: deterministic
+    sort_in_two_halves(&order);
     stride = cloud.size() + kVectorWidth;
     p.assign(3 * stride, 0.0);
     cov.assign(isotropic ? 0 : 6 * stride, 0.0);
@@ -219,6 +215,42 @@ struct CellGrid {
       point_cell[n] = static_cast<cl_uint>(cell_keys.size() - 1);
     }
     cell_start.push_back(static_cast<cl_uint>(order.size()));
+    build_rows();
+  }
+
+  // The OpenCL device waits while the host sorts (on PoCL it is the same CPU), so two threads
+  // sort a half each. The order is total: the same result on every run and any thread count.
+  static void sort_in_two_halves(std::vector<Entry>* entries) {
+    auto& v = *entries;
+    if (v.size() < 100000) {
+      std::sort(v.begin(), v.end());
+      return;
+    }
+    const auto middle = v.begin() + static_cast<std::ptrdiff_t>(v.size() / 2);
+    std::thread first([&] { std::sort(v.begin(), middle); });
+    std::sort(middle, v.end());
+    first.join();
+    std::inplace_merge(v.begin(), middle, v.end());
+  }
+
+  // Row (dy, dz) of cell (cx, cy, cz) holds the cells (cx - 1 .. cx + 1, cy + dy, cz + dz): key
+  // range [key + offset - 1, key + offset + 1] for a fixed offset, which rises with the key, so
+  // one sweep per row offset finds them for every cell.
+  void build_rows() {
+    const std::size_t n_cells = cell_keys.size();
+    rows.resize(9 * n_cells);
+    for (int k = 0; k < 9; ++k) {
+      const std::int64_t offset = (static_cast<std::int64_t>(k / 3 - 1) << (2 * kKeyBits)) +
+                                  (static_cast<std::int64_t>(k % 3 - 1) << kKeyBits);
+      std::size_t first = 0, last = 0;
+      for (std::size_t c = 0; c < n_cells; ++c) {
+        const std::uint64_t low = cell_keys[c] + offset - 1, high = cell_keys[c] + offset + 1;
+        while (first < n_cells && cell_keys[first] < low) ++first;
+        last = std::max(last, first);
+        while (last < n_cells && cell_keys[last] <= high) ++last;
+        rows[9 * c + k] = {{cell_start[first], cell_start[last]}};
+      }
+    }
   }
 };
 
@@ -240,7 +272,6 @@ class OpenClBackend final : public CostBackend {
       self_kernel_ = cl::Kernel(rt_->program, "self_sum");
       grid_kernel_ = cl::Kernel(rt_->program, "grid_sum");
       point_mean_kernel_ = cl::Kernel(rt_->program, "grid_point_mean");
-      rows_kernel_ = cl::Kernel(rt_->program, "cell_rows");
       device_name_ = rt_->device.getInfo<CL_DEVICE_NAME>();
     } catch (const cl::Error& e) {
       fail(e);
@@ -260,7 +291,6 @@ class OpenClBackend final : public CostBackend {
     try {
       grid_.build(cloud, params.radius);
       const auto n_points = static_cast<cl_uint>(cloud.size());
-      const auto n_cells = static_cast<cl_uint>(grid_.cell_keys.size());
       write(&points_, &points_capacity_, grid_.p.data(), grid_.p.size() * sizeof(double));
       if (grid_.isotropic) {  // the kernel never reads it; it only needs a buffer to bind
         reserve(&covariances_, &covariances_capacity_, 64, CL_MEM_READ_ONLY);
@@ -271,16 +301,9 @@ class OpenClBackend final : public CostBackend {
       write(&scans_, &scans_capacity_, grid_.scan.data(), grid_.scan.size() * sizeof(cl_uint));
       write(&cell_keys_, &cell_keys_capacity_, grid_.cell_keys.data(),
             grid_.cell_keys.size() * sizeof(cl_ulong));
-      write(&cell_start_, &cell_start_capacity_, grid_.cell_start.data(),
-            grid_.cell_start.size() * sizeof(cl_uint));
       write(&point_cell_, &point_cell_capacity_, grid_.point_cell.data(),
             grid_.point_cell.size() * sizeof(cl_uint));
-      constexpr std::size_t kRowsPerCell = (2 * kGridSplit + 1) * (2 * kGridSplit + 1);
-      reserve(&rows_, &rows_capacity_, kRowsPerCell * grid_.cell_keys.size() * sizeof(cl_uint2),
-              CL_MEM_READ_WRITE);
-      set_args(rows_kernel_, cell_keys_, n_cells, rows_);
-      rt_->queue.enqueueNDRangeKernel(rows_kernel_, cl::NullRange,
-                                      cl::NDRange(grid_.cell_keys.size()), cl::NullRange);
+      write(&rows_, &rows_capacity_, grid_.rows.data(), grid_.rows.size() * sizeof(cl_uint2));
       const std::size_t groups = (cloud.size() + wg_ - 1) / wg_;
       reserve(&partial_sums_, &partial_sums_capacity_, groups * sizeof(double), CL_MEM_WRITE_ONLY);
       reserve(&partial_self_, &partial_self_capacity_, groups * sizeof(double), CL_MEM_WRITE_ONLY);
@@ -290,12 +313,11 @@ class OpenClBackend final : public CostBackend {
               CL_MEM_WRITE_ONLY);
       cl::Kernel& k = params.per_point ? point_mean_kernel_ : grid_kernel_;
       const auto bind = [&](const auto&... outputs) {
-        set_args(k, points_, covariances_, scans_, cell_keys_, cell_start_, rows_, point_cell_,
-                 n_points, static_cast<cl_uint>(grid_.stride), grid_.lo.x(), grid_.lo.y(),
-                 grid_.lo.z(), grid_.h, params.radius * params.radius,
-                 2 * params.sigma * params.sigma, static_cast<cl_uint>(params.min_scan_gap),
-                 static_cast<cl_int>(grid_.isotropic), static_cast<cl_int>(params.taper),
-                 outputs...);
+        set_args(k, points_, covariances_, scans_, cell_keys_, rows_, point_cell_, n_points,
+                 static_cast<cl_uint>(grid_.stride), grid_.lo.y(), grid_.lo.z(), grid_.h,
+                 params.radius * params.radius, 2 * params.sigma * params.sigma,
+                 static_cast<cl_uint>(params.min_scan_gap), static_cast<cl_int>(grid_.isotropic),
+                 static_cast<cl_int>(params.taper), outputs...);
       };
       if (params.per_point) {
         bind(partial_sums_, partial_weights_, partial_counts_);
@@ -437,14 +459,14 @@ class OpenClBackend final : public CostBackend {
 
   int wg_;
   std::shared_ptr<Runtime> rt_;
-  cl::Kernel pair_kernel_, self_kernel_, grid_kernel_, point_mean_kernel_, rows_kernel_;
+  cl::Kernel pair_kernel_, self_kernel_, grid_kernel_, point_mean_kernel_;
   std::string device_name_;
   cl::Buffer points_, covariances_, first_, second_, partial_sums_, partial_counts_;
-  cl::Buffer scans_, cell_keys_, cell_start_, point_cell_, partial_self_, partial_weights_;
+  cl::Buffer scans_, cell_keys_, point_cell_, partial_self_, partial_weights_;
   cl::Buffer rows_;
   std::size_t rows_capacity_ = 0;
-  std::size_t scans_capacity_ = 0, cell_keys_capacity_ = 0, cell_start_capacity_ = 0,
-              point_cell_capacity_ = 0, partial_self_capacity_ = 0, partial_weights_capacity_ = 0;
+  std::size_t scans_capacity_ = 0, cell_keys_capacity_ = 0, point_cell_capacity_ = 0,
+              partial_self_capacity_ = 0, partial_weights_capacity_ = 0;
   CellGrid grid_;
   std::size_t points_capacity_ = 0, covariances_capacity_ = 0, first_capacity_ = 0,
               second_capacity_ = 0, partial_sums_capacity_ = 0, partial_counts_capacity_ = 0;
