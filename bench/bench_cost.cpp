@@ -3,6 +3,7 @@
 #include <benchmark/benchmark.h>
 
 #include <cmath>
+#include <random>
 #include <map>
 
 #include "rqecal/cost.hpp"
@@ -90,8 +91,33 @@ void BM_Evaluate_OpenClGrid_Sparse(benchmark::State& s) {
 void BM_Reuse_Cpu(benchmark::State& s) { run(s, "cpu", false, 0.05); }
 void BM_Reuse_OpenClList(benchmark::State& s) { run(s, "opencl", false, 0.05); }
 
+// The in-cache ceiling of the pair kernel: 4,000 points in a 10 cm cube, all within the radius of
+// each other, so every candidate counts and the points stay in cache; the device grid's sum
+// alone (the grid has one cell).
+void BM_Kernel_InCache(benchmark::State& state) {
+  std::mt19937 rng(1);
+  std::uniform_real_distribution<double> u(0, 0.1);
+  WorldCloud cloud;
+  for (int i = 0; i < 4000; ++i) {
+    cloud.p_G.emplace_back(u(rng), u(rng), u(rng));
+    cloud.cov.push_back({0, 0, 0, 0, 0, 0});
+    cloud.scan.push_back(static_cast<std::uint32_t>(i / 100));
+  }
+  auto backend = make_opencl_backend();
+  const KernelParams params{0.5, 0.05};
+  KernelSums sums = backend->grid_sum(cloud, params);
+  for (auto _ : state) {
+    sums = backend->grid_sum(cloud, params);
+    benchmark::DoNotOptimize(sums.pair_sum);
+  }
+  state.counters["pairs"] = static_cast<double>(sums.pairs);
+  state.counters["pairs_per_s"] = benchmark::Counter(static_cast<double>(sums.pairs),
+                                                     benchmark::Counter::kIsIterationInvariantRate);
+}
+
 }  // namespace
 
+BENCHMARK(BM_Kernel_InCache)->Unit(benchmark::kMillisecond)->UseRealTime();
 BENCHMARK(BM_Evaluate_Cpu)->Arg(2)->Arg(10)->Unit(benchmark::kMillisecond)->UseRealTime();
 BENCHMARK(BM_Evaluate_OpenClList)->Arg(2)->Arg(10)->Unit(benchmark::kMillisecond)->UseRealTime();
 BENCHMARK(BM_Evaluate_OpenClGrid)->Arg(2)->Arg(10)->Unit(benchmark::kMillisecond)->UseRealTime();
