@@ -63,6 +63,18 @@ TEST(Cli, CostPrintsJsonWithTheDocumentedFields) {
   }
 }
 
+TEST(Cli, ThinKeepsEveryKthReturn) {
+  const std::string poses = temp("p3.txt", kPoses), scans = temp("s3.txt", kScans);
+  const std::string base = "cost --poses " + poses + " --scans " + scans +
+                           " --calib 0,0,0,0,0,0,1 --radius 0.3 --backend cpu --json";
+  const CliRun all = run(base), half = run(base + " --thin 2");
+  ASSERT_EQ(all.code, 0) << all.output;
+  ASSERT_EQ(half.code, 0) << half.output;
+  EXPECT_NE(all.output.find("\"points\": 38"), std::string::npos) << all.output;  // 2 x 19
+  EXPECT_NE(half.output.find("\"points\": 20"), std::string::npos) << half.output;  // 2 x 10
+  EXPECT_NE(run(base + " --thin 0").code, 0);
+}
+
 TEST(Cli, BadInputFailsWithFileLineAndNoOutput) {
   const std::string good_poses = temp("gp.txt", kPoses), good_scans = temp("gs.txt", kScans);
   const std::string out = ::testing::TempDir() + "/rqecal_cli_out.json";

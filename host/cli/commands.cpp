@@ -107,6 +107,7 @@ struct CostFlags {
   double pose_sigma_rot_deg = 0;
   double smooth_poses = 0;
   double smooth_ranges_deg = 0;
+  std::size_t thin = 1;
 
   // The cost command defaults to the paper's plain sum; calibrate and sweep to the best-measured
   // pipeline (docs/cost.md): per-point mean cost, smoothed poses and ranges.
@@ -163,6 +164,11 @@ struct CostFlags {
                     "the returns of its scan within this many degrees either side on the same "
                     "surface (ranges within 0.15 m); 0: off")
         ->capture_default_str();
+    cmd->add_option("--thin", thin,
+                    "Keep every k-th return of each scan, after range smoothing (1: all): about "
+                    "k^2 fewer pairs for long logs; coarse --schedule stages thin further")
+        ->check(CLI::PositiveNumber)
+        ->capture_default_str();
     cmd->add_option("--backend", backend, "Cost backend")
         ->check(CLI::IsMember({"cpu", "opencl"}))
         ->capture_default_str();
@@ -190,8 +196,10 @@ struct CostFlags {
   LidarLog load_lidar() const {
     const LidarLog log = load_scans(scans);
     if (smooth_ranges_deg < 0) throw Error("--smooth-ranges-deg must not be negative");
-    return smooth_ranges_deg > 0 ? log.smoothed_ranges(deg2rad(smooth_ranges_deg), kSameSurface)
-                                 : log;
+    const LidarLog smoothed =
+        smooth_ranges_deg > 0 ? log.smoothed_ranges(deg2rad(smooth_ranges_deg), kSameSurface)
+                              : log;
+    return thin > 1 ? smoothed.thinned(thin) : smoothed;
   }
   static constexpr double kSameSurface = 0.15;  // m, largest range step within one surface
 
@@ -431,6 +439,7 @@ void add_calibrate_command(CLI::App& app) {
                       {"pose_sigma_rot_deg", flags->pose_sigma_rot_deg},
                       {"smooth_poses", flags->smooth_poses},
                       {"smooth_ranges_deg", flags->smooth_ranges_deg},
+                      {"thin", flags->thin},
                       {"schedule", schedule},
                       {"neighbour_searches", cost.neighbour_searches()}};
     if (!a->out.empty()) write_text_file(a->out, out.dump(2) + "\n");
