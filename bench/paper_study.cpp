@@ -43,6 +43,7 @@ int main(int argc, char** argv) {
   std::string cutoff = "taper", schedule = "auto";
   double sigma = 0.05, radius = 0;
   std::string max_errors;
+  std::size_t thin = 1;
   app.add_option("--envs", envs, "Environments, comma-separated")->capture_default_str();
   app.add_option("--seeds", seeds, "Trajectories per environment (seeds 1..N)")
       ->capture_default_str();
@@ -64,6 +65,10 @@ int main(int argc, char** argv) {
       ->capture_default_str();
   app.add_option("--smooth-ranges-deg", smooth_ranges_deg,
                  "Range smoothing half-window, degrees (0: off; default as rqecal calibrate)")
+      ->capture_default_str();
+  app.add_option("--thin", thin,
+                 "Keep every k-th return of each scan after range smoothing (rqecal --thin)")
+      ->check(CLI::PositiveNumber)
       ->capture_default_str();
   app.add_flag("--fix-scale", fix_scale, "Hold the scale at its truth (6-DoF)");
   app.add_option("--max-errors", max_errors,
@@ -116,8 +121,9 @@ int main(int argc, char** argv) {
       sim.pose_noise_rot = deg2rad(noise_rot_deg);
       const SimLog log = simulate(sim);
       const LidarLog raw = log.lidar_log();
-      const LidarLog scans =
+      const LidarLog smoothed =
           smooth_ranges_deg > 0 ? raw.smoothed_ranges(deg2rad(smooth_ranges_deg), 0.15) : raw;
+      const LidarLog scans = thin > 1 ? smoothed.thinned(thin) : smoothed;
       const Trajectory poses =
           smooth > 0 ? smooth_trajectory(log.trajectory(), smooth) : log.trajectory();
       CostOptions cost_options;
@@ -176,10 +182,11 @@ int main(int argc, char** argv) {
       buf, sizeof buf,
       "\nEach cell: rqecal mean (std) / the paper's mean absolute error. %s cost, %s "
       "cutoff, schedule %s, sigma %.3g m, %s, %d seeds, %.0f s logs, %.2f° beams, pose "
-      "noise %.3g m / %.3g°, pose smoothing %.2f s, range smoothing %.3g°; %.0f s in all.\n",
+      "noise %.3g m / %.3g°, pose smoothing %.2f s, range smoothing %.3g°, thinning %zu; %.0f s "
+      "in all.\n",
       cost.c_str(), cutoff.c_str(), schedule.c_str(), sigma,
       fix_scale ? "scale held (6-DoF)" : "all seven parameters", seeds, duration, beam_deg,
-      noise_pos, noise_rot_deg, smooth, smooth_ranges_deg, total_seconds);
+      noise_pos, noise_rot_deg, smooth, smooth_ranges_deg, thin, total_seconds);
   md += buf;
   write_text_file(out + ".csv", csv);
   write_text_file(out + ".md", md);
