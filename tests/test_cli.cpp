@@ -72,7 +72,12 @@ TEST(Cli, ThinKeepsEveryKthReturn) {
   ASSERT_EQ(half.code, 0) << half.output;
   EXPECT_NE(all.output.find("\"points\": 38"), std::string::npos) << all.output;  // 2 x 19
   EXPECT_NE(half.output.find("\"points\": 20"), std::string::npos) << half.output;  // 2 x 10
-  EXPECT_NE(run(base + " --thin 0").code, 0);
+  EXPECT_NE(run(base + " --thin auto").output.find("\"points\": 38"), std::string::npos);
+  for (const char* bad : {"0", "2.5", "-1", "x"}) {
+    const CliRun r = run(base + " --thin " + bad);
+    EXPECT_NE(r.code, 0) << bad;
+    EXPECT_NE(r.output.find("--thin: expected auto or a whole number"), std::string::npos) << bad;
+  }
 }
 
 TEST(Cli, BadInputFailsWithFileLineAndNoOutput) {

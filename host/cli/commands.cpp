@@ -107,14 +107,17 @@ struct CostFlags {
   double pose_sigma_rot_deg = 0;
   double smooth_poses = 0;
   double smooth_ranges_deg = 0;
-  std::size_t thin = 1;
+  std::string thin = "1";
+  mutable std::size_t thin_used = 1;  // the stride load_lidar() applied
 
   // The cost command defaults to the paper's plain sum; calibrate and sweep to the best-measured
   // pipeline (docs/cost.md): per-point mean cost, smoothed poses and ranges.
-  CostFlags(std::string default_cost, double default_smooth_poses, double default_smooth_ranges)
+  CostFlags(std::string default_cost, double default_smooth_poses, double default_smooth_ranges,
+            std::string default_thin = "1")
       : cost(std::move(default_cost)),
         smooth_poses(default_smooth_poses),
-        smooth_ranges_deg(default_smooth_ranges) {}
+        smooth_ranges_deg(default_smooth_ranges),
+        thin(std::move(default_thin)) {}
 
   void add(CLI::App* cmd) {
     cmd->add_option("--poses", poses, "Egomotion poses, TUM text: t tx ty tz qx qy qz qw")
@@ -166,8 +169,9 @@ struct CostFlags {
         ->capture_default_str();
     cmd->add_option("--thin", thin,
                     "Keep every k-th return of each scan, after range smoothing (1: all): about "
-                    "k^2 fewer pairs for long logs; coarse --schedule stages thin further")
-        ->check(CLI::PositiveNumber)
+                    "k^2 fewer pairs for long logs; coarse --schedule stages thin further. auto: "
+                    "the smallest k that leaves at most 300,000 points (bench/RESULTS.md: "
+                    "thinning to that cost no accuracy on the simulated logs)")
         ->capture_default_str();
     cmd->add_option("--backend", backend, "Cost backend")
         ->check(CLI::IsMember({"cpu", "opencl"}))
@@ -197,9 +201,20 @@ struct CostFlags {
     const LidarLog log = load_scans(scans);
     if (smooth_ranges_deg < 0) throw Error("--smooth-ranges-deg must not be negative");
     const LidarLog smoothed =
-        smooth_ranges_deg > 0 ? log.smoothed_ranges(deg2rad(smooth_ranges_deg), kSameSurface)
-                              : log;
-    return thin > 1 ? smoothed.thinned(thin) : smoothed;
+        smooth_ranges_deg > 0 ? log.smoothed_ranges(deg2rad(smooth_ranges_deg), kSameSurface) : log;
+    thin_used = thin_stride(smoothed.num_points());
+    return thin_used > 1 ? smoothed.thinned(thin_used) : smoothed;
+  }
+  static constexpr std::size_t kAutoThinPoints = 300000;
+
+  std::size_t thin_stride(std::size_t points) const {
+    if (thin == "auto")
+      return std::max<std::size_t>(1, (points + kAutoThinPoints - 1) / kAutoThinPoints);
+    double k = 0;
+    if (!parse_finite(thin, &k) || !(k >= 1) || k != std::floor(k) || k > 1e6) {
+      throw Error("--thin: expected auto or a whole number of at least 1, got '" + thin + "'");
+    }
+    return static_cast<std::size_t>(k);
   }
   static constexpr double kSameSurface = 0.15;  // m, largest range step within one surface
 
@@ -282,7 +297,7 @@ void add_cost_command(CLI::App& app) {
 
 void add_calibrate_command(CLI::App& app) {
   auto* cmd = app.add_subcommand("calibrate", "Find the calibration that minimises the cost");
-  auto flags = std::make_shared<CostFlags>("point-mean", kSmoothPoses, kSmoothRangesDeg);
+  auto flags = std::make_shared<CostFlags>("point-mean", kSmoothPoses, kSmoothRangesDeg, "auto");
   flags->add(cmd);
   struct Args {
     std::string init, estimate = "scale", fix, out, schedule = "auto";
@@ -439,7 +454,7 @@ void add_calibrate_command(CLI::App& app) {
                       {"pose_sigma_rot_deg", flags->pose_sigma_rot_deg},
                       {"smooth_poses", flags->smooth_poses},
                       {"smooth_ranges_deg", flags->smooth_ranges_deg},
-                      {"thin", flags->thin},
+                      {"thin", flags->thin_used},
                       {"schedule", schedule},
                       {"neighbour_searches", cost.neighbour_searches()}};
     if (!a->out.empty()) write_text_file(a->out, out.dump(2) + "\n");
@@ -457,6 +472,9 @@ void add_calibrate_command(CLI::App& app) {
         static_cast<unsigned long long>(r.final_evaluation.pairs), radius,
         r.final_evaluation.scans_used, r.final_evaluation.scans_dropped,
         cost.backend().name().c_str(), cost.backend().device().c_str());
+    if (flags->thin_used > 1) {
+      std::printf("every %zu-th return of each scan (--thin; 1 keeps all)\n", flags->thin_used);
+    }
     if (!a->out.empty()) std::printf("wrote %s\n", a->out.c_str());
   });
 }
