@@ -114,9 +114,7 @@ TEST(Calibrate, MeanCostSearchEndsNearerTheTruth) {
 
 TEST(Calibrate, CoarseToFineAddsUpItsStages) {
   const ShortLog s = short_log(3);
-  const SimLog& log = s.log;
-  const LidarLog& scans = s.scans;
-  const Trajectory& poses = s.poses;
+  const auto& [log, scans, poses] = s;
   CalibrateOptions options;
   options.initial = start_from(log.truth);
   options.max_evaluations = 60;
@@ -134,9 +132,7 @@ TEST(Calibrate, CoarseToFineAddsUpItsStages) {
 
 TEST(Calibrate, StartOnTheBoxFaceIsAccepted) {
   const ShortLog s = short_log(1);
-  const SimLog& log = s.log;
-  const LidarLog& scans = s.scans;
-  const Trajectory& poses = s.poses;
+  const auto& [log, scans, poses] = s;
   CostFunction cost(scans, poses, CostOptions{}, make_opencl_backend());
   CalibrateOptions options;
   options.free.fill(false);
@@ -158,9 +154,7 @@ TEST(Calibrate, StartOnTheBoxFaceIsAccepted) {
 
 TEST(Calibrate, InvalidOptionsAreReported) {
   const ShortLog s = short_log(1);
-  const SimLog& log = s.log;
-  const LidarLog& scans = s.scans;
-  const Trajectory& poses = s.poses;
+  const auto& [log, scans, poses] = s;
   CostFunction cost(scans, poses, CostOptions{}, make_cpu_backend());
   CalibrateOptions options;
   options.free.fill(false);

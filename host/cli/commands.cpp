@@ -108,7 +108,6 @@ struct CostFlags {
   double smooth_poses = 0;
   double smooth_ranges_deg = 0;
   std::string thin = "1";
-  mutable std::size_t thin_used = 1;  // the stride load_lidar() applied
 
   // The cost command defaults to the paper's plain sum; calibrate and sweep to the best-measured
   // pipeline (docs/cost.md): per-point mean cost, smoothed poses and ranges.
@@ -197,19 +196,26 @@ struct CostFlags {
     return o;
   }
 
-  LidarLog load_lidar() const {
-    const LidarLog log = load_scans(scans);
+  // The scans as the cost sees them: ranges smoothed, then thinned; *stride_used (when given)
+  // is the thinning applied. The flags are checked before the file is read.
+  LidarLog load_lidar(std::size_t* stride_used = nullptr) const {
     if (smooth_ranges_deg < 0) throw Error("--smooth-ranges-deg must not be negative");
+    const std::size_t fixed_stride = thin_stride_flag();
+    const LidarLog log = load_scans(scans);
     const LidarLog smoothed =
         smooth_ranges_deg > 0 ? log.smoothed_ranges(deg2rad(smooth_ranges_deg), kSameSurface) : log;
-    thin_used = thin_stride(smoothed.num_points());
-    return thin_used > 1 ? smoothed.thinned(thin_used) : smoothed;
+    const std::size_t stride =
+        fixed_stride > 0 ? fixed_stride
+                         : std::max<std::size_t>(
+                               1, (smoothed.num_points() + kAutoThinPoints - 1) / kAutoThinPoints);
+    if (stride_used) *stride_used = stride;
+    return stride > 1 ? smoothed.thinned(stride) : smoothed;
   }
   static constexpr std::size_t kAutoThinPoints = 300000;
 
-  std::size_t thin_stride(std::size_t points) const {
-    if (thin == "auto")
-      return std::max<std::size_t>(1, (points + kAutoThinPoints - 1) / kAutoThinPoints);
+  // --thin as a stride, 0 for auto.
+  std::size_t thin_stride_flag() const {
+    if (thin == "auto") return 0;
     double k = 0;
     if (!parse_finite(thin, &k) || !(k >= 1) || k != std::floor(k) || k > 1e6) {
       throw Error("--thin: expected auto or a whole number of at least 1, got '" + thin + "'");
@@ -386,7 +392,8 @@ void add_calibrate_command(CLI::App& app) {
     }
     const CostOptions cost_options = flags->cost_options();
     const Trajectory trajectory = flags->load_poses();
-    const LidarLog log = flags->load_lidar();
+    std::size_t thin_used = 1;
+    const LidarLog log = flags->load_lidar(&thin_used);
     // The coarse stages only move the start of the final search.
     CalibrationReport coarse;
     CalibrateOptions final_options = options;
@@ -454,7 +461,7 @@ void add_calibrate_command(CLI::App& app) {
                       {"pose_sigma_rot_deg", flags->pose_sigma_rot_deg},
                       {"smooth_poses", flags->smooth_poses},
                       {"smooth_ranges_deg", flags->smooth_ranges_deg},
-                      {"thin", flags->thin_used},
+                      {"thin", thin_used},
                       {"schedule", schedule},
                       {"neighbour_searches", cost.neighbour_searches()}};
     if (!a->out.empty()) write_text_file(a->out, out.dump(2) + "\n");
@@ -472,8 +479,8 @@ void add_calibrate_command(CLI::App& app) {
         static_cast<unsigned long long>(r.final_evaluation.pairs), radius,
         r.final_evaluation.scans_used, r.final_evaluation.scans_dropped,
         cost.backend().name().c_str(), cost.backend().device().c_str());
-    if (flags->thin_used > 1) {
-      std::printf("every %zu-th return of each scan (--thin; 1 keeps all)\n", flags->thin_used);
+    if (thin_used > 1) {
+      std::printf("every %zu-th return of each scan (--thin; 1 keeps all)\n", thin_used);
     }
     if (!a->out.empty()) std::printf("wrote %s\n", a->out.c_str());
   });

@@ -181,7 +181,7 @@ struct CellGrid {
                             [](const SymMat3& c) { return c == SymMat3{0, 0, 0, 0, 0, 0}; });
     order.resize(cloud.size());
     for (std::size_t i = 0; i < cloud.size(); ++i) {
-      // +1 keeps the rows below a cell non-negative; as floor((p - lo) / h) in rqe_grid.cl.
+      // +1 keeps the rows below a cell non-negative (rqe_grid.cl: cell c spans lo + (c - 1) h).
       const Eigen::Vector3d c = ((cloud.p_G[i] - lo).array() / h).floor() + 1.0;
       if (!(c.maxCoeff() < limit)) {
         throw Error(
