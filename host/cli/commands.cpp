@@ -480,7 +480,7 @@ void add_calibrate_command(CLI::App& app) {
         r.final_evaluation.scans_used, r.final_evaluation.scans_dropped,
         cost.backend().name().c_str(), cost.backend().device().c_str());
     if (thin_used > 1) {
-      std::printf("every %zu-th return of each scan (--thin; 1 keeps all)\n", thin_used);
+      std::printf("thinned: 1 return in %zu of each scan (--thin 1 keeps all)\n", thin_used);
     }
     if (!a->out.empty()) std::printf("wrote %s\n", a->out.c_str());
   });
