@@ -3,8 +3,8 @@
 #include <benchmark/benchmark.h>
 
 #include <cmath>
-#include <random>
 #include <map>
+#include <random>
 
 #include "rqecal/cost.hpp"
 #include "rqecal/simulate.hpp"
@@ -53,7 +53,7 @@ CostOptions options_for(Setup setup) {
 }
 
 void run(benchmark::State& state, const std::string& backend, bool device_grid, double skin,
-         Setup setup = Setup::kPaper) {
+         Setup setup = Setup::kPaper, bool move = false) {
   const SimLog& sim = room_log(static_cast<int>(state.range(0)));
   const LidarLog log = sim.lidar_log();
   const Trajectory trajectory = sim.trajectory();
@@ -62,8 +62,12 @@ void run(benchmark::State& state, const std::string& backend, bool device_grid, 
   CostFunction cost(log, trajectory, options, make_backend(backend));
   cost.set_skin(skin);
   CostEvaluation e = cost.evaluate(sim.truth);
+  Calibration moved = sim.truth;
+  moved.x += 0.1;  // farther than any skin here: every evaluation rebuilds
+  bool at_truth = true;
   for (auto _ : state) {
-    e = cost.evaluate(sim.truth);
+    if (move) at_truth = !at_truth;
+    e = cost.evaluate(at_truth ? sim.truth : moved);
     benchmark::DoNotOptimize(e.cost);
   }
   state.counters["points"] = static_cast<double>(e.points);
@@ -90,6 +94,23 @@ void BM_Evaluate_OpenClGrid_Sparse(benchmark::State& s) {
 // late iterations of a search when no point has moved beyond half the skin.
 void BM_Reuse_Cpu(benchmark::State& s) { run(s, "cpu", false, 0.05); }
 void BM_Reuse_OpenClList(benchmark::State& s) { run(s, "opencl", false, 0.05); }
+// The device grid with a skin of range(1) % of the radius: kept (Reuse) or rebuilt at every
+// evaluation with the larger cells the skin needs (Rebuild).
+double skin_of(benchmark::State& s, Setup setup) {
+  return 0.01 * static_cast<double>(s.range(1)) * options_for(setup).radius;
+}
+void BM_Reuse_OpenClGrid_Sparse(benchmark::State& s) {
+  run(s, "opencl", true, skin_of(s, Setup::kSparse), Setup::kSparse);
+}
+void BM_Rebuild_OpenClGrid_Sparse(benchmark::State& s) {
+  run(s, "opencl", true, skin_of(s, Setup::kSparse), Setup::kSparse, true);
+}
+void BM_Reuse_OpenClGrid_Calibrate(benchmark::State& s) {
+  run(s, "opencl", true, skin_of(s, Setup::kCalibrate), Setup::kCalibrate);
+}
+void BM_Rebuild_OpenClGrid_Calibrate(benchmark::State& s) {
+  run(s, "opencl", true, skin_of(s, Setup::kCalibrate), Setup::kCalibrate, true);
+}
 
 // The in-cache ceiling of the pair kernel: 4,000 points in a 10 cm cube, all within the radius of
 // each other, so every candidate counts and the points stay in cache; the device grid's sum
@@ -132,6 +153,28 @@ BENCHMARK(BM_Evaluate_OpenClGrid_Calibrate)
     ->Unit(benchmark::kMillisecond)
     ->UseRealTime();
 BENCHMARK(BM_Evaluate_OpenClGrid_Sparse)->Arg(26)->Unit(benchmark::kMillisecond)->UseRealTime();
+BENCHMARK(BM_Reuse_OpenClGrid_Sparse)
+    ->Args({26, 0})
+    ->Args({26, 10})
+    ->Args({26, 25})
+    ->Unit(benchmark::kMillisecond)
+    ->UseRealTime();
+BENCHMARK(BM_Rebuild_OpenClGrid_Sparse)
+    ->Args({26, 10})
+    ->Args({26, 25})
+    ->Unit(benchmark::kMillisecond)
+    ->UseRealTime();
+BENCHMARK(BM_Reuse_OpenClGrid_Calibrate)
+    ->Args({10, 0})
+    ->Args({10, 10})
+    ->Args({10, 25})
+    ->Unit(benchmark::kMillisecond)
+    ->UseRealTime();
+BENCHMARK(BM_Rebuild_OpenClGrid_Calibrate)
+    ->Args({10, 10})
+    ->Args({10, 25})
+    ->Unit(benchmark::kMillisecond)
+    ->UseRealTime();
 BENCHMARK(BM_Reuse_Cpu)->Arg(2)->Arg(10)->Unit(benchmark::kMillisecond)->UseRealTime();
 BENCHMARK(BM_Reuse_OpenClList)->Arg(2)->Arg(10)->Unit(benchmark::kMillisecond)->UseRealTime();
 

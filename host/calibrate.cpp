@@ -264,6 +264,7 @@ CalibrationReport calibrate_coarse_to_fine(
     o.radius = stages[s].radius;
     const LidarLog thinned = stages[s].stride > 1 ? log.thinned(stages[s].stride) : LidarLog{};
     CostFunction cost(stages[s].stride > 1 ? thinned : log, trajectory, o, make_backend());
+    cost.set_skin(cost.search_skin(stage_options.initial));
     CalibrateOptions this_stage = stage_options;
     if (stages[s].xtol > 0) this_stage.xtol = stages[s].xtol;
     auto free = this_stage.free;

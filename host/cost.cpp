@@ -99,6 +99,11 @@ double CostFunction::resolve_radius(const Calibration& reference) {
   return radius_ = options_.radius_stddevs * std::sqrt(2 * s2 + 2 * lambda);
 }
 
+double CostFunction::search_skin(const Calibration& reference) {
+  const double r = radius_ > 0 ? radius_ : resolve_radius(reference);
+  return options_.device_grid && backend_->has_device_grid() ? 0.0 : 0.5 * r;
+}
+
 bool CostFunction::candidates_valid() const {
   if (skin_ <= 0 || candidates_at_.size() != cloud_.size()) return false;
   if (candidates_scans_ != cloud_.scan) return false;  // another set of scans overlaps the poses
@@ -123,8 +128,12 @@ KernelSums CostFunction::list_sum() {
 
 KernelParams CostFunction::kernel_params() const {
   const bool paper = options_.kind == CostKind::kPaper;
-  return {radius_, options_.sigma, paper ? 0 : options_.min_scan_gap, options_.taper,
-          options_.kind == CostKind::kPointMean};
+  return {radius_,
+          options_.sigma,
+          paper ? 0 : options_.min_scan_gap,
+          options_.taper,
+          options_.kind == CostKind::kPointMean,
+          std::max(skin_, 0.0)};
 }
 
 CostEvaluation CostFunction::evaluate(const Calibration& calib) {
@@ -135,6 +144,7 @@ CostEvaluation CostFunction::evaluate(const Calibration& calib) {
   KernelSums sums;
   if (options_.device_grid && backend_->has_device_grid()) {
     sums = backend_->grid_sum(cloud_, kernel_params());
+    neighbour_searches_ += sums.searched;
   } else {
     sums = list_sum();
   }

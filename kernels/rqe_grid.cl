@@ -105,20 +105,23 @@ inline void accumulate(const Points* pts, const uint i, const uint begin, const 
     acc->count -= ok;  // true lanes are -1
   }
 }
-// The grid's geometry: cell (cx, cy, cz) spans [lo + (c - 1) h, lo + c h) on each axis (h = r),
-// with the sorted cell keys and each cell's nine rows (dz, dy in -1..1, dz major) as point
-// ranges [begin, end).
+// The grid's geometry: cell (cx, cy, cz) spans [lo + (c - 1) h, lo + c h) on each axis (h = r
+// without a skin), with the sorted cell keys and each cell's nine rows (dz, dy in -1..1, dz
+// major) as point ranges [begin, end). With a skin, the grid is kept while no point has moved more than `move` (half the skin) since
+// it was built: cells, rows and the x order are those of the build positions (x0, ascending in
+// each row), h = r + skin, and every bound below widens by `move`.
 typedef struct {
-  REAL lo_y, lo_z, h;
+  REAL lo_y, lo_z, h, move;
   __global const ulong* keys;
   __global const uint2* rows;
+  __global const REAL* x0;
 } Grid;
 
-// First index in [begin, end) whose x (the first block of p) is >= x, or end.
-inline uint first_x_at_least(__global const REAL* p, uint begin, uint end, const REAL x) {
+// First index in [begin, end) whose x0 is >= x, or end.
+inline uint first_x_at_least(__global const REAL* x0, uint begin, uint end, const REAL x) {
   while (begin < end) {
     const uint mid = begin + (end - begin) / 2;
-    if (p[mid] < x)
+    if (x0[mid] < x)
       begin = mid + 1;
     else
       end = mid;
@@ -146,13 +149,13 @@ inline void visit_partners(const Points* pts, const Grid* g, const uint i, const
     const uint2 row = g->rows[9 * c + k];
     // Rows below i's (lower z, or same z and lower y) end before i.
     if (row.x == row.y || (only_after && row.y <= i + 1)) continue;
-    const REAL ez = max(gap_to_cell(pz, cz + k / 3 - 1, g->lo_z, h) - slack, (REAL)0);
-    const REAL ey = max(gap_to_cell(py, cy + k % 3 - 1, g->lo_y, h) - slack, (REAL)0);
+    const REAL ez = max(gap_to_cell(pz, cz + k / 3 - 1, g->lo_z, h) - slack - g->move, (REAL)0);
+    const REAL ey = max(gap_to_cell(py, cy + k % 3 - 1, g->lo_y, h) - slack - g->move, (REAL)0);
     const REAL e2 = ey * ey + ez * ez;
     if (e2 > r2) continue;
-    const REAL w = sqrt(r2 - e2) + slack;
-    const uint b = first_x_at_least(pts->p, row.x, row.y, px - w);
-    const uint e = first_x_at_least(pts->p, b, row.y, nextafter(px + w, (REAL)INFINITY));
+    const REAL w = sqrt(r2 - e2) + slack + g->move;
+    const uint b = first_x_at_least(g->x0, row.x, row.y, px - w);
+    const uint e = first_x_at_least(g->x0, b, row.y, nextafter(px + w, (REAL)INFINITY));
     if (only_after) {
       accumulate(pts, i, max(b, i + 1), e, acc);
     } else {
@@ -169,9 +172,10 @@ inline Points make_points(__global const REAL* p, __global const REAL* cov,
   return pts;
 }
 
-inline Grid make_grid(const REAL lo_y, const REAL lo_z, const REAL h, __global const ulong* keys,
-                      __global const uint2* rows) {
-  Grid g = {lo_y, lo_z, h, keys, rows};
+inline Grid make_grid(const REAL lo_y, const REAL lo_z, const REAL h, const REAL move,
+                      __global const ulong* keys, __global const uint2* rows,
+                      __global const REAL* x0) {
+  Grid g = {lo_y, lo_z, h, move, keys, rows, x0};
   return g;
 }
 
@@ -181,9 +185,9 @@ inline REAL isotropic_norm(const REAL s2) { return 1.0 / sqrt(TWO_PI_CUBED * s2 
 #define GRID_KERNEL_ARGS                                                                        \
   __global const REAL *p, __global const REAL *cov, __global const uint *scan,                  \
       __global const ulong *cell_keys, __global const uint2 *rows,                              \
-      __global const uint *point_cell, const uint n_points, const uint stride, const REAL lo_y, \
-      const REAL lo_z, const REAL h, const REAL r2, const REAL s2, const uint min_gap,          \
-      const int isotropic, const int taper
+      __global const uint *point_cell, __global const REAL *x0, const uint n_points,            \
+      const uint stride, const REAL lo_y, const REAL lo_z, const REAL h, const REAL move,       \
+      const REAL r2, const REAL s2, const uint min_gap, const int isotropic, const int taper
 
 __kernel __attribute__((reqd_work_group_size(WG, 1, 1))) void grid_sum(
     GRID_KERNEL_ARGS, __global REAL* partial_sums, __global REAL* partial_weights,
@@ -195,7 +199,7 @@ __kernel __attribute__((reqd_work_group_size(WG, 1, 1))) void grid_sum(
   uint count = 0;
   if (i < n_points) {
     const Points pts = make_points(p, cov, scan, stride, r2, s2, min_gap, isotropic, taper);
-    const Grid grid = make_grid(lo_y, lo_z, h, cell_keys, rows);
+    const Grid grid = make_grid(lo_y, lo_z, h, move, cell_keys, rows, x0);
     Lanes acc = {0, 0, 0};
     visit_partners(&pts, &grid, i, point_cell[i], 1, &acc);
     sum = lane_sum(acc.sum);
@@ -232,7 +236,7 @@ __kernel __attribute__((reqd_work_group_size(WG, 1, 1))) void grid_point_mean(
   uint count = 0;
   if (i < n_points) {
     const Points pts = make_points(p, cov, scan, stride, r2, s2, min_gap, isotropic, taper);
-    const Grid grid = make_grid(lo_y, lo_z, h, cell_keys, rows);
+    const Grid grid = make_grid(lo_y, lo_z, h, move, cell_keys, rows, x0);
     Lanes acc = {0, 0, 0};
     visit_partners(&pts, &grid, i, point_cell[i], 0, &acc);
     REAL sum = lane_sum(acc.sum), weight = lane_sum(acc.weight);

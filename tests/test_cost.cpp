@@ -362,8 +362,52 @@ TEST(OpenCl, DeviceGridAndPairListAgree) {
   const CostEvaluation a = grid.evaluate(c), b = list.evaluate(c);
   EXPECT_EQ(a.pairs, b.pairs);
   EXPECT_NEAR(a.cost, b.cost, 1e-12 * std::abs(a.cost));
-  EXPECT_EQ(grid.neighbour_searches(), 0u);
+  EXPECT_EQ(grid.neighbour_searches(), 1u);  // the device grid's build
   EXPECT_EQ(list.neighbour_searches(), 1u);
+}
+
+// A grid built with a skin is kept while no point has moved more than half the skin, and still
+// finds exactly the pairs within the radius: points moved up to that far, brute force as oracle.
+TEST(OpenCl, DeviceGridWithSkinIsExactWhileKept) {
+  const double r = 0.2, skin = 0.04;
+  WorldCloud cloud = random_cloud(3000, true, 21);
+  for (auto& p : cloud.p_G) p = 3.0 * p;
+  const WorldCloud built = cloud;
+  auto backend = make_opencl_backend();
+  KernelParams params{r, 0.04, 2, true};
+  params.skin = skin;
+  EXPECT_TRUE(backend->grid_sum(cloud, params).searched);
+  std::mt19937 rng(5);
+  std::normal_distribution<double> g(0, 1);
+  for (int step = 1; step <= 3; ++step) {
+    for (std::size_t i = 0; i < cloud.size(); ++i) {
+      // Each point moves to just inside skin / 2 from where the grid was built.
+      const Eigen::Vector3d dir(g(rng), g(rng), g(rng));
+      cloud.p_G[i] = built.p_G[i] + (0.4999 * skin) * dir.normalized();
+    }
+    const KernelSums got = backend->grid_sum(cloud, params);
+    const Brute want = brute_force(cloud, r, 0.04, 2, true);
+    EXPECT_FALSE(got.searched) << "step " << step;
+    EXPECT_EQ(got.pairs, want.pairs);
+    EXPECT_NEAR(got.pair_sum, want.pair_sum, 1e-11 * want.pair_sum);
+    EXPECT_NEAR(got.weight_sum, want.weight_sum, 1e-11 * want.weight_sum);
+    KernelParams per_point = params;
+    per_point.per_point = true;
+    PairList pairs;
+    radius_pairs(cloud.p_G, r, &pairs);
+    const KernelSums mean = backend->grid_sum(cloud, per_point);
+    const KernelSums want_mean = make_cpu_backend()->sum(cloud, pairs, per_point);
+    EXPECT_FALSE(mean.searched);
+    EXPECT_EQ(mean.pairs, want_mean.pairs);
+    EXPECT_NEAR(mean.pair_sum, want_mean.pair_sum, 1e-11 * want_mean.pair_sum);
+  }
+  cloud.p_G[17] = built.p_G[17] + Eigen::Vector3d(0.51 * skin, 0, 0);  // one point too far
+  const KernelSums rebuilt = backend->grid_sum(cloud, params);
+  EXPECT_TRUE(rebuilt.searched);
+  EXPECT_EQ(rebuilt.pairs, brute_force(cloud, r, 0.04, 2, true).pairs);
+  params.skin = 0;
+  EXPECT_TRUE(backend->grid_sum(cloud, params).searched);  // no skin: built every time
+  EXPECT_TRUE(backend->grid_sum(cloud, params).searched);
 }
 
 TEST(OpenCl, DeviceIsFoundAndKernelsBuild) {

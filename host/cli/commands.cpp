@@ -346,11 +346,13 @@ void add_calibrate_command(CLI::App& app) {
   cmd->add_option("--restarts", a->options.restarts,
                   "Further search rounds from the best point, each with half the step")
       ->capture_default_str();
-  cmd->add_option("--skin", a->skin,
-                  "FLANN pair list only (--neighbours flann or --backend cpu): skin, m; pairs are "
-                  "searched within radius + skin and reused "
-                  "while no point moved more than skin/2 (default: radius / 2; 0: search every "
-                  "evaluation)");
+  cmd->add_option(
+      "--skin", a->skin,
+      "Neighbour skin, m: the device grid (cells of radius + skin) or the FLANN pair "
+      "list (pairs within radius + skin) is kept while no point moved more than "
+      "skin/2, exactly (default: none for the grid, radius / 2 for FLANN; 0: search "
+      "every evaluation). For the grid radius / 10 measured best, 1.4x faster on sparse "
+      "logs");
   cmd->add_option("--schedule", a->schedule,
                   "Coarse kernels searched first, each from the previous result: "
                   "sigma:radius[:stride],... in m, e.g. 0.2:0.6:4,0.1:0.3:2 (then "
@@ -405,7 +407,7 @@ void add_calibrate_command(CLI::App& app) {
     }
     CostFunction cost(log, trajectory, cost_options, flags->make());
     const double radius = cost.resolve_radius(options.initial);
-    cost.set_skin(a->skin >= 0 ? a->skin : 0.5 * radius);
+    cost.set_skin(a->skin >= 0 ? a->skin : cost.search_skin(options.initial));
     if (!a->quiet) {
       options.progress = [](const CalibrationProgress& p) {
         if (p.evaluation % 20 == 0) {

@@ -168,17 +168,42 @@ struct CellGrid {
   std::vector<cl_uint> cell_start;  // cell c: points [start[c], start[c+1])
   std::vector<cl_uint> point_cell;
   std::vector<cl_uint2> rows;  // cell c, row k = 3 (dz + 1) + (dy + 1): points [x, y)
+  std::vector<double> x0;  // with a skin: the build positions' x in cell order (p's x block else)
   Eigen::Vector3d lo;
   double h = 0;
   bool isotropic = true;  // every covariance is zero: the kernel needs no cov buffer
+  // With a skin, where the points were at the build and what it was built for.
+  std::vector<Eigen::Vector3d> built_at;
+  std::vector<std::uint32_t> built_scans;
+  double built_radius = 0, built_skin = 0;
 
-  void build(const WorldCloud& cloud, double radius) {
+  // The grid of the last build still finds every pair within `radius`: it was built with this
+  // radius and skin, for the same points, and none has moved more than skin / 2 since.
+  bool reusable(const WorldCloud& cloud, double radius, double skin) const {
+    if (!(skin > 0) || skin != built_skin || radius != built_radius) return false;
+    if (built_at.size() != cloud.size() || built_scans != cloud.scan) return false;
+    const double limit = 0.25 * skin * skin;
+    for (std::size_t i = 0; i < cloud.size(); ++i) {
+      if ((cloud.p_G[i] - built_at[i]).squaredNorm() > limit) return false;
+    }
+    return true;
+  }
+
+  // Cells of edge radius + skin (skin >= 0).
+  void build(const WorldCloud& cloud, double radius, double skin) {
     lo = cloud.p_G.front();
     for (const auto& x : cloud.p_G) lo = lo.cwiseMin(x);
-    h = radius;
+    h = radius + skin;
+    built_radius = radius;
+    built_skin = skin;
+    if (skin > 0) {
+      built_at = cloud.p_G;
+      built_scans = cloud.scan;
+    } else {
+      built_at.clear();
+      built_scans.clear();
+    }
     const double limit = static_cast<double>((1ULL << kKeyBits) - 2);
-    isotropic = std::all_of(cloud.cov.begin(), cloud.cov.end(),
-                            [](const SymMat3& c) { return c == SymMat3{0, 0, 0, 0, 0, 0}; });
     order.resize(cloud.size());
     for (std::size_t i = 0; i < cloud.size(); ++i) {
       // +1 keeps the rows below a cell non-negative (rqe_grid.cl: cell c spans lo + (c - 1) h).
@@ -195,18 +220,18 @@ struct CellGrid {
     }
     sort_in_two_halves(&order);
     stride = cloud.size() + kVectorWidth;
-    p.assign(3 * stride, 0.0);
-    cov.assign(isotropic ? 0 : 6 * stride, 0.0);
     scan.assign(stride, 0);
     cell_keys.clear();
     cell_start.clear();
     point_cell.resize(cloud.size());
+    refresh(cloud);
+    if (skin > 0) {
+      x0.assign(p.begin(), p.begin() + static_cast<std::ptrdiff_t>(stride));
+    } else {
+      x0.clear();
+    }
     for (std::size_t n = 0; n < order.size(); ++n) {
       const std::uint32_t i = order[n].point;
-      for (int a = 0; a < 3; ++a) p[a * stride + n] = cloud.p_G[i][a];
-      if (!isotropic) {
-        for (int a = 0; a < 6; ++a) cov[a * stride + n] = cloud.cov[i][a];
-      }
       scan[n] = cloud.scan[i];
       if (cell_keys.empty() || cell_keys.back() != order[n].key) {
         cell_keys.push_back(order[n].key);
@@ -216,6 +241,21 @@ struct CellGrid {
     }
     cell_start.push_back(static_cast<cl_uint>(order.size()));
     build_rows();
+  }
+
+  // The points' current coordinates and covariances in the cell order of the last build.
+  void refresh(const WorldCloud& cloud) {
+    isotropic = std::all_of(cloud.cov.begin(), cloud.cov.end(),
+                            [](const SymMat3& c) { return c == SymMat3{0, 0, 0, 0, 0, 0}; });
+    p.assign(3 * stride, 0.0);
+    cov.assign(isotropic ? 0 : 6 * stride, 0.0);
+    for (std::size_t n = 0; n < order.size(); ++n) {
+      const std::uint32_t i = order[n].point;
+      for (int a = 0; a < 3; ++a) p[a * stride + n] = cloud.p_G[i][a];
+      if (!isotropic) {
+        for (int a = 0; a < 6; ++a) cov[a * stride + n] = cloud.cov[i][a];
+      }
+    }
   }
 
   // The OpenCL device waits while the host sorts (on PoCL it is the same CPU), so two threads
@@ -289,7 +329,13 @@ class OpenClBackend final : public CostBackend {
     KernelSums sums;
     if (cloud.size() == 0) return sums;
     try {
-      grid_.build(cloud, params.radius);
+      const bool reuse = grid_.reusable(cloud, params.radius, params.skin);
+      if (reuse) {
+        grid_.refresh(cloud);
+      } else {
+        grid_.build(cloud, params.radius, std::max(params.skin, 0.0));
+        sums.searched = true;
+      }
       const auto n_points = static_cast<cl_uint>(cloud.size());
       write(&points_, &points_capacity_, grid_.p.data(), grid_.p.size() * sizeof(double));
       if (grid_.isotropic) {  // the kernel never reads it; it only needs a buffer to bind
@@ -298,12 +344,18 @@ class OpenClBackend final : public CostBackend {
         write(&covariances_, &covariances_capacity_, grid_.cov.data(),
               grid_.cov.size() * sizeof(double));
       }
-      write(&scans_, &scans_capacity_, grid_.scan.data(), grid_.scan.size() * sizeof(cl_uint));
-      write(&cell_keys_, &cell_keys_capacity_, grid_.cell_keys.data(),
-            grid_.cell_keys.size() * sizeof(cl_ulong));
-      write(&point_cell_, &point_cell_capacity_, grid_.point_cell.data(),
-            grid_.point_cell.size() * sizeof(cl_uint));
-      write(&rows_, &rows_capacity_, grid_.rows.data(), grid_.rows.size() * sizeof(cl_uint2));
+      if (!reuse) {  // the grid's structure stays on the device while it is reused
+        write(&scans_, &scans_capacity_, grid_.scan.data(), grid_.scan.size() * sizeof(cl_uint));
+        write(&cell_keys_, &cell_keys_capacity_, grid_.cell_keys.data(),
+              grid_.cell_keys.size() * sizeof(cl_ulong));
+        write(&point_cell_, &point_cell_capacity_, grid_.point_cell.data(),
+              grid_.point_cell.size() * sizeof(cl_uint));
+        write(&rows_, &rows_capacity_, grid_.rows.data(), grid_.rows.size() * sizeof(cl_uint2));
+        if (!grid_.x0.empty()) {
+          write(&x0_, &x0_capacity_, grid_.x0.data(), grid_.x0.size() * sizeof(double));
+        }
+      }
+      const cl::Buffer& x0 = grid_.x0.empty() ? points_ : x0_;  // no skin: x0 is p's x block
       const std::size_t groups = (cloud.size() + wg_ - 1) / wg_;
       reserve(&partial_sums_, &partial_sums_capacity_, groups * sizeof(double), CL_MEM_WRITE_ONLY);
       reserve(&partial_self_, &partial_self_capacity_, groups * sizeof(double), CL_MEM_WRITE_ONLY);
@@ -313,11 +365,12 @@ class OpenClBackend final : public CostBackend {
               CL_MEM_WRITE_ONLY);
       cl::Kernel& k = params.per_point ? point_mean_kernel_ : grid_kernel_;
       const auto bind = [&](const auto&... outputs) {
-        set_args(k, points_, covariances_, scans_, cell_keys_, rows_, point_cell_, n_points,
+        set_args(k, points_, covariances_, scans_, cell_keys_, rows_, point_cell_, x0, n_points,
                  static_cast<cl_uint>(grid_.stride), grid_.lo.y(), grid_.lo.z(), grid_.h,
-                 params.radius * params.radius, 2 * params.sigma * params.sigma,
-                 static_cast<cl_uint>(params.min_scan_gap), static_cast<cl_int>(grid_.isotropic),
-                 static_cast<cl_int>(params.taper), outputs...);
+                 0.5 * grid_.built_skin, params.radius * params.radius,
+                 2 * params.sigma * params.sigma, static_cast<cl_uint>(params.min_scan_gap),
+                 static_cast<cl_int>(grid_.isotropic), static_cast<cl_int>(params.taper),
+                 outputs...);
       };
       if (params.per_point) {
         bind(partial_sums_, partial_weights_, partial_counts_);
@@ -463,8 +516,8 @@ class OpenClBackend final : public CostBackend {
   std::string device_name_;
   cl::Buffer points_, covariances_, first_, second_, partial_sums_, partial_counts_;
   cl::Buffer scans_, cell_keys_, point_cell_, partial_self_, partial_weights_;
-  cl::Buffer rows_;
-  std::size_t rows_capacity_ = 0;
+  cl::Buffer rows_, x0_;
+  std::size_t rows_capacity_ = 0, x0_capacity_ = 0;
   std::size_t scans_capacity_ = 0, cell_keys_capacity_ = 0, point_cell_capacity_ = 0,
               partial_self_capacity_ = 0, partial_weights_capacity_ = 0;
   CellGrid grid_;

@@ -21,6 +21,9 @@ struct KernelParams {
   bool taper = false;
   // Per-point mean: each point's weighted mean of its partners' Gaussians, summed over points.
   bool per_point = false;
+  // m. A device grid built with cells of radius + skin finds every pair within the radius until
+  // some point has moved more than skin / 2, so it is kept until then (0: rebuilt every time).
+  double skin = 0;
 };
 
 struct KernelSums {
@@ -28,6 +31,7 @@ struct KernelSums {
   double self_sum = 0;      // sum over points of N(0; S_ii); 0 when min_scan_gap > 0
   double weight_sum = 0;    // sum of w_ij over counted pairs (= pairs without a taper)
   std::uint64_t pairs = 0;  // counted pairs: |x_i - x_j| <= radius, scans min_scan_gap apart
+  bool searched = false;    // a device grid was built for this sum (not kept from before)
   // With per_point, pair_sum is the sum of the points' means and weight_sum the number of points
   // with a partner.
 };

@@ -67,9 +67,15 @@ class CostFunction {
   double resolve_radius(const Calibration& reference);
   double radius() const { return radius_; }
 
-  // Candidate pairs are searched within radius + skin and reused while no point has moved more
-  // than skin / 2 since, which keeps the cost exact. 0 searches at every evaluation.
+  // Candidate pairs (FLANN) or the device grid are searched within radius + skin and reused while
+  // no point has moved more than skin / 2 since, which keeps the cost exact. 0 searches at every
+  // evaluation.
   void set_skin(double skin) { skin_ = skin; }
+  // The default skin for a search: half the radius for the host's pair list; none for the device
+  // grid, where keeping the grid saves the host's build (1.4x on sparse logs) but hardly anything
+  // on calibrate's dense clouds, and moves results by reordering sums (bench/RESULTS.md).
+  // Resolves the radius at `reference` first.
+  double search_skin(const Calibration& reference);
   std::size_t neighbour_searches() const { return neighbour_searches_; }
 
   CostEvaluation evaluate(const Calibration& calib);
