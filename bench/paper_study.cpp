@@ -44,6 +44,8 @@ int main(int argc, char** argv) {
   double sigma = 0.05, radius = 0;
   std::string max_errors;
   std::size_t thin = 1;
+  double range_noise = 0.05;
+  std::string seed_list;
   app.add_option("--envs", envs, "Environments, comma-separated")->capture_default_str();
   app.add_option("--seeds", seeds, "Trajectories per environment (seeds 1..N)")
       ->capture_default_str();
@@ -70,6 +72,9 @@ int main(int argc, char** argv) {
                  "Keep every k-th return of each scan after range smoothing (rqecal --thin)")
       ->check(CLI::PositiveNumber)
       ->capture_default_str();
+  app.add_option("--range-noise", range_noise, "Simulated lidar range noise, m")
+      ->capture_default_str();
+  app.add_option("--seed-list", seed_list, "Seeds, comma-separated (instead of 1..--seeds)");
   app.add_flag("--fix-scale", fix_scale, "Hold the scale at its truth (6-DoF)");
   app.add_option("--max-errors", max_errors,
                  "Fail (exit 1) when a run's error exceeds these: x,y,z,roll,pitch,yaw,scale in "
@@ -111,7 +116,15 @@ int main(int argc, char** argv) {
   while (std::getline(list, env, ',')) {
     std::vector<std::array<double, 7>> runs;
     double env_seconds = 0;
-    for (int seed = 1; seed <= seeds; ++seed) {
+    std::vector<int> seed_ids;
+    if (seed_list.empty()) {
+      for (int seed = 1; seed <= seeds; ++seed) seed_ids.push_back(seed);
+    } else {
+      std::stringstream in(seed_list);
+      std::string item;
+      while (std::getline(in, item, ',')) seed_ids.push_back(std::stoi(item));
+    }
+    for (int seed : seed_ids) {
       SimOptions sim;
       sim.env = env;
       sim.seed = static_cast<std::uint32_t>(seed);
@@ -119,6 +132,7 @@ int main(int argc, char** argv) {
       sim.beam_step = deg2rad(beam_deg);
       sim.pose_noise_pos = noise_pos;
       sim.pose_noise_rot = deg2rad(noise_rot_deg);
+      sim.range_noise = range_noise;
       const SimLog log = simulate(sim);
       const LidarLog raw = log.lidar_log();
       const LidarLog smoothed =
@@ -149,6 +163,12 @@ int main(int argc, char** argv) {
       CostFunction cost_function(scans, poses, cost_options, make_opencl_backend());
       const double truth_cost = cost_function.evaluate(log.truth).cost;
       const auto e = errors(r.result, log.truth);
+      std::fprintf(stderr, "signed %s %d: %.3f %.3f %.3f mm %.4f %.4f %.4f deg %.4f e-3\n",
+                   env.c_str(), seed, 1000 * (r.result.x - log.truth.x),
+                   1000 * (r.result.y - log.truth.y), 1000 * (r.result.z - log.truth.z),
+                   rad2deg(r.result.roll - log.truth.roll),
+                   rad2deg(r.result.pitch - log.truth.pitch), rad2deg(r.result.yaw - log.truth.yaw),
+                   1000 * (r.result.scale - log.truth.scale));
       runs.push_back(e);
       for (std::size_t c = 0; c < e.size(); ++c) {
         if (!(e[c] <= bounds[c])) {
