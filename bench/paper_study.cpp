@@ -99,6 +99,21 @@ int main(int argc, char** argv) {
       }
     }
   }
+  std::vector<int> seed_ids;
+  if (seed_list.empty()) {
+    for (int seed = 1; seed <= seeds; ++seed) seed_ids.push_back(seed);
+  } else {
+    std::stringstream in(seed_list);
+    std::string item;
+    while (std::getline(in, item, ',')) {
+      try {
+        seed_ids.push_back(std::stoi(item));
+      } catch (const std::exception&) {
+        std::fprintf(stderr, "--seed-list: '%s' is not a seed\n", item.c_str());
+        return 2;
+      }
+    }
+  }
   const char* kColumns[] = {"x mm",      "y mm",    "z mm",      "roll deg",
                             "pitch deg", "yaw deg", "scale 1e-3"};
   int over = 0;
@@ -116,14 +131,6 @@ int main(int argc, char** argv) {
   while (std::getline(list, env, ',')) {
     std::vector<std::array<double, 7>> runs;
     double env_seconds = 0;
-    std::vector<int> seed_ids;
-    if (seed_list.empty()) {
-      for (int seed = 1; seed <= seeds; ++seed) seed_ids.push_back(seed);
-    } else {
-      std::stringstream in(seed_list);
-      std::string item;
-      while (std::getline(in, item, ',')) seed_ids.push_back(std::stoi(item));
-    }
     for (int seed : seed_ids) {
       SimOptions sim;
       sim.env = env;
@@ -205,8 +212,8 @@ int main(int argc, char** argv) {
       "noise %.3g m / %.3g°, pose smoothing %.2f s, range smoothing %.3g°, thinning %zu; %.0f s "
       "in all.\n",
       cost.c_str(), cutoff.c_str(), schedule.c_str(), sigma,
-      fix_scale ? "scale held (6-DoF)" : "all seven parameters", seeds, duration, beam_deg,
-      noise_pos, noise_rot_deg, smooth, smooth_ranges_deg, thin, total_seconds);
+      fix_scale ? "scale held (6-DoF)" : "all seven parameters", static_cast<int>(seed_ids.size()),
+      duration, beam_deg, noise_pos, noise_rot_deg, smooth, smooth_ranges_deg, thin, total_seconds);
   md += buf;
   write_text_file(out + ".csv", csv);
   write_text_file(out + ".md", md);

@@ -12,6 +12,22 @@ void WorldCloud::check_consistent() const {
   }
 }
 
+void SkinAnchor::set(const WorldCloud& cloud, double skin) {
+  skin_ = skin > 0 ? skin : 0;
+  at_ = skin_ > 0 ? cloud.p_G : std::vector<Eigen::Vector3d>{};
+  scans_ = skin_ > 0 ? cloud.scan : std::vector<std::uint32_t>{};
+}
+
+bool SkinAnchor::holds(const WorldCloud& cloud, double skin) const {
+  if (!(skin_ > 0) || skin != skin_ || at_.size() != cloud.size()) return false;
+  if (scans_ != cloud.scan) return false;     // another set of scans overlaps the poses
+  const double limit = 0.25 * skin_ * skin_;  // (skin / 2)^2
+  for (std::size_t i = 0; i < cloud.size(); ++i) {
+    if ((cloud.p_G[i] - at_[i]).squaredNorm() > limit) return false;
+  }
+  return true;
+}
+
 Matrix6d pose_covariance(double sigma_pos, double sigma_rot) {
   Matrix6d Q = Matrix6d::Zero();
   Q.diagonal() << Eigen::Vector3d::Constant(sigma_pos * sigma_pos),

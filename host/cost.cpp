@@ -104,23 +104,10 @@ double CostFunction::search_skin(const Calibration& reference) {
   return options_.device_grid && backend_->has_device_grid() ? 0.0 : 0.5 * r;
 }
 
-bool CostFunction::candidates_valid() const {
-  if (skin_ <= 0 || candidates_at_.size() != cloud_.size()) return false;
-  if (candidates_scans_ != cloud_.scan) return false;  // another set of scans overlaps the poses
-  const double limit = 0.25 * skin_ * skin_;           // (skin / 2)^2
-  for (std::size_t i = 0; i < cloud_.size(); ++i) {
-    if ((cloud_.p_G[i] - candidates_at_[i]).squaredNorm() > limit) return false;
-  }
-  return true;
-}
-
 KernelSums CostFunction::list_sum() {
-  if (!candidates_valid()) {
+  if (!candidates_at_.holds(cloud_, skin_)) {
     radius_pairs(cloud_.p_G, radius_ + std::max(skin_, 0.0), &candidates_);
-    if (skin_ > 0) {
-      candidates_at_ = cloud_.p_G;
-      candidates_scans_ = cloud_.scan;
-    }
+    candidates_at_.set(cloud_, skin_);
     ++neighbour_searches_;
   }
   return backend_->sum(cloud_, candidates_, kernel_params());
@@ -133,7 +120,7 @@ KernelParams CostFunction::kernel_params() const {
           paper ? 0 : options_.min_scan_gap,
           options_.taper,
           options_.kind == CostKind::kPointMean,
-          std::max(skin_, 0.0)};
+          skin_};
 }
 
 CostEvaluation CostFunction::evaluate(const Calibration& calib) {

@@ -107,9 +107,10 @@ inline void accumulate(const Points* pts, const uint i, const uint begin, const 
 }
 // The grid's geometry: cell (cx, cy, cz) spans [lo + (c - 1) h, lo + c h) on each axis (h = r
 // without a skin), with the sorted cell keys and each cell's nine rows (dz, dy in -1..1, dz
-// major) as point ranges [begin, end). With a skin, the grid is kept while no point has moved more than `move` (half the skin) since
-// it was built: cells, rows and the x order are those of the build positions (x0, ascending in
-// each row), h = r + skin, and every bound below widens by `move`.
+// major) as point ranges [begin, end). With a skin, the grid is kept while no point has moved
+// more than `move` (half the skin) since it was built: cells, rows and the x order are those of
+// the build positions (x0, ascending in each row), h = r + skin, and every bound below widens
+// by `move`.
 typedef struct {
   REAL lo_y, lo_z, h, move;
   __global const ulong* keys;

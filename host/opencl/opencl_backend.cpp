@@ -172,21 +172,12 @@ struct CellGrid {
   Eigen::Vector3d lo;
   double h = 0;
   bool isotropic = true;  // every covariance is zero: the kernel needs no cov buffer
-  // With a skin, where the points were at the build and what it was built for.
-  std::vector<Eigen::Vector3d> built_at;
-  std::vector<std::uint32_t> built_scans;
-  double built_radius = 0, built_skin = 0;
+  double built_radius = 0, built_skin = 0;  // what the last build was for
+  SkinAnchor built_at;                      // and where the points were then
 
-  // The grid of the last build still finds every pair within `radius`: it was built with this
-  // radius and skin, for the same points, and none has moved more than skin / 2 since.
+  // The grid of the last build still finds every pair within `radius`.
   bool reusable(const WorldCloud& cloud, double radius, double skin) const {
-    if (!(skin > 0) || skin != built_skin || radius != built_radius) return false;
-    if (built_at.size() != cloud.size() || built_scans != cloud.scan) return false;
-    const double limit = 0.25 * skin * skin;
-    for (std::size_t i = 0; i < cloud.size(); ++i) {
-      if ((cloud.p_G[i] - built_at[i]).squaredNorm() > limit) return false;
-    }
-    return true;
+    return radius == built_radius && built_at.holds(cloud, skin);
   }
 
   // Cells of edge radius + skin (skin >= 0).
@@ -196,13 +187,7 @@ struct CellGrid {
     h = radius + skin;
     built_radius = radius;
     built_skin = skin;
-    if (skin > 0) {
-      built_at = cloud.p_G;
-      built_scans = cloud.scan;
-    } else {
-      built_at.clear();
-      built_scans.clear();
-    }
+    built_at.set(cloud, skin);
     const double limit = static_cast<double>((1ULL << kKeyBits) - 2);
     order.resize(cloud.size());
     for (std::size_t i = 0; i < cloud.size(); ++i) {

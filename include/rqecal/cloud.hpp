@@ -31,6 +31,20 @@ struct WorldCloud {
   void check_consistent() const;
 };
 
+// Where a cloud's points were when a neighbour structure was built with a skin (pairs within
+// radius + skin, or cells of that edge): it still finds every pair within the radius while the
+// same scans are projected and no point has moved more than skin / 2.
+class SkinAnchor {
+ public:
+  void set(const WorldCloud& cloud, double skin);  // skin <= 0: holds nothing
+  bool holds(const WorldCloud& cloud, double skin) const;
+
+ private:
+  std::vector<Eigen::Vector3d> at_;
+  std::vector<std::uint32_t> scans_;
+  double skin_ = 0;
+};
+
 // Q = diag(pos^2 I, rot^2 I): pos in egomotion units, rot in radians.
 Matrix6d pose_covariance(double sigma_pos, double sigma_rot);
 

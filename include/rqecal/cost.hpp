@@ -85,7 +85,6 @@ class CostFunction {
   const WorldCloud& cloud() const { return cloud_; }
 
  private:
-  bool candidates_valid() const;
   KernelSums list_sum();  // over the FLANN pair list, with the skin
   KernelParams kernel_params() const;
 
@@ -98,8 +97,7 @@ class CostFunction {
   double skin_ = 0;
   WorldCloud cloud_;
   PairList candidates_;
-  std::vector<Eigen::Vector3d> candidates_at_;   // where the points were at the last search
-  std::vector<std::uint32_t> candidates_scans_;  // and which scans they came from
+  SkinAnchor candidates_at_;  // where the points were at the last search
   std::size_t neighbour_searches_ = 0;
 };
 
