@@ -14,8 +14,6 @@
 inline long key_y(const ulong key) { return (long)((key >> KEY_BITS) & KEY_MASK); }
 inline long key_z(const ulong key) { return (long)(key >> (2 * KEY_BITS)); }
 
-#define CAT(a, b) a##b
-#define XCAT(a, b) CAT(a, b)
 #define VLOAD XCAT(vload, VW)
 #define VSTORE XCAT(vstore, VW)
 #define LONGV XCAT(long, VW)
@@ -84,7 +82,7 @@ inline void accumulate(const Points* pts, const uint i, const uint begin, const 
     if (!pts->isotropic && !any(ok)) continue;  // skip the costly Gaussian; exp is cheap
     REALV g;
     if (pts->isotropic) {
-      g = exp(d2 * minus_half_inv_s2);
+      g = exp_nonpositive_v(d2 * minus_half_inv_s2);
     } else {
       __global const REAL* c = pts->cov;
       const REAL s2 = pts->s2;

@@ -10,9 +10,38 @@
 
 #define TWO_PI_CUBED 248.05021344239853
 
+#define CAT(a, b) a##b
+#define XCAT(a, b) CAT(a, b)
+
+// exp(x) for x <= 0 (arguments below -700 are clamped there; the grid kernels' masked lanes can
+// hold anything). Cody-Waite reduction x = n ln2 + f with |f| <= ln2 / 2, and the degree-11
+// Taylor polynomial by Estrin's scheme: at most 9e-15 relative from std::exp over [-700, 0],
+// and 1.3x the pair throughput of the built-in exp on PoCL, which also handles overflow, NaN
+// and subnormals that these arguments never need (bench/RESULTS.md). One body for the scalar
+// and the vector type (T, its integer type IT and their reinterpreting casts).
+#define DEFINE_EXP_NONPOSITIVE(NAME, T, IT, AS_T, AS_IT)                                       \
+  inline T NAME(T x) {                                                                          \
+    x = max(x, (T)-700.0);                                                                      \
+    /* Adding 1.5 * 2^52 rounds x / ln2 to the integer n, which lands in the low mantissa. */ \
+    const T shifter = 6755399441055744.0;                                                       \
+    const T t = x * 1.4426950408889634 + shifter;                                               \
+    const T n = t - shifter;                                                                    \
+    const T f = (x - n * 6.93147180369123816490e-01) - n * 1.90821492927058770002e-10;         \
+    const T f2 = f * f, f4 = f2 * f2, f8 = f4 * f4;                                             \
+    const T q = ((1.0 + f) + f2 * (0.5 + f * (1.0 / 6.0))) +                                    \
+                f4 * (((1.0 / 24.0) + f * (1.0 / 120.0)) +                                      \
+                      f2 * ((1.0 / 720.0) + f * (1.0 / 5040.0))) +                              \
+                f8 * (((1.0 / 40320.0) + f * (1.0 / 362880.0)) +                                \
+                      f2 * ((1.0 / 3628800.0) + f * (1.0 / 39916800.0)));                       \
+    return q * AS_T((AS_IT(t) - AS_IT(shifter) + 1023) << 52);                                  \
+  }
+DEFINE_EXP_NONPOSITIVE(exp_nonpositive, REAL, long, as_double, as_long)
+DEFINE_EXP_NONPOSITIVE(exp_nonpositive_v, REALV, XCAT(long, VW), XCAT(as_double, VW),
+                       XCAT(as_long, VW))
+
 // N(d; S) for S = (xx xy xz; xy yy yz; xz yz zz), with the inverse from the adjugate. One body
 // for the scalar type and the vector type of the grid kernels (REALV, VW lanes).
-#define DEFINE_GAUSSIAN_OF_S(NAME, T)                                                     \
+#define DEFINE_GAUSSIAN_OF_S(NAME, T, EXP)                                                \
   inline T NAME(T dx, T dy, T dz, T xx, T xy, T xz, T yy, T yz, T zz) {                   \
     const T c_xx = yy * zz - yz * yz, c_xy = xz * yz - xy * zz, c_xz = xy * yz - xz * yy; \
     const T c_yy = xx * zz - xz * xz, c_yz = xy * xz - xx * yz, c_zz = xx * yy - xy * xy; \
@@ -20,10 +49,10 @@
     const T quad = dx * (c_xx * dx + c_xy * dy + c_xz * dz) +                             \
                    dy * (c_xy * dx + c_yy * dy + c_yz * dz) +                             \
                    dz * (c_xz * dx + c_yz * dy + c_zz * dz);                              \
-    return exp(-0.5 * quad / det) / sqrt(TWO_PI_CUBED * det);                             \
+    return EXP(-0.5 * quad / det) / sqrt(TWO_PI_CUBED * det);                             \
   }
-DEFINE_GAUSSIAN_OF_S(gaussian_of_s, REAL)
-DEFINE_GAUSSIAN_OF_S(gaussian_of_s_v, REALV)
+DEFINE_GAUSSIAN_OF_S(gaussian_of_s, REAL, exp_nonpositive)
+DEFINE_GAUSSIAN_OF_S(gaussian_of_s_v, REALV, exp_nonpositive_v)
 
 // N(d; S), S = A + B + s2 I (A, B: upper triangles xx xy xz yy yz zz).
 inline REAL gaussian(REAL dx, REAL dy, REAL dz, __global const REAL* A, __global const REAL* B,

@@ -324,6 +324,35 @@ TEST(OpenCl, DeviceGridMatchesBruteForce) {
   EXPECT_THROW(make_cpu_backend()->grid_sum(WorldCloud{}, {0.1, 0.1}), Error);
 }
 
+// The kernels' own exp (bounded argument, no special cases) against std::exp, one pair at a time,
+// from d = 0 to a radius of 25 sigma (an exponent down to -156), on every kernel path: the
+// grid's isotropic and covariance lanes and the pair list's scalar Gaussian.
+TEST(OpenCl, EveryPairGaussianMatchesStdExpAcrossTheRadius) {
+  auto backend = make_opencl_backend();
+  const double sigma = 0.04, r = 25 * sigma;
+  for (const bool with_covariance : {false, true}) {
+    double worst = 0;
+    for (int k = 0; k <= 200; ++k) {
+      const double d = r * k / 200.0;
+      WorldCloud two;
+      two.p_G = {{0.3, -0.2, 0.1}, {0.3 + 0.6 * d, -0.2 - 0.48 * d, 0.1 + 0.64 * d}};
+      const SymMat3 c = with_covariance ? SymMat3{4e-4, 1e-4, -5e-5, 3e-4, 2e-5, 2e-4}
+                                        : SymMat3{0, 0, 0, 0, 0, 0};
+      two.cov = {c, c};
+      two.scan = {0, 1};
+      const double want = brute_force(two, r, sigma).pair_sum;
+      PairList pair;
+      radius_pairs(two.p_G, r, &pair);
+      for (const KernelSums& got :
+           {backend->grid_sum(two, {r, sigma}), backend->sum(two, pair, {r, sigma})}) {
+        ASSERT_EQ(got.pairs, 1u) << "d = " << d;
+        worst = std::max(worst, std::abs(got.pair_sum / want - 1));
+      }
+    }
+    EXPECT_LT(worst, 1e-13) << (with_covariance ? "with" : "without") << " covariance";
+  }
+}
+
 // Points on the grid's cell faces, pairs a hair inside and outside the radius: the device grid
 // prunes rows and cells by their distance to each point, so rounding at the faces must not drop
 // a pair.
