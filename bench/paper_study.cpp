@@ -46,6 +46,7 @@ int main(int argc, char** argv) {
   std::size_t thin = 1;
   double range_noise = 0.05;
   std::string seed_list;
+  std::uint32_t noise_seed = 0;
   app.add_option("--envs", envs, "Environments, comma-separated")->capture_default_str();
   app.add_option("--seeds", seeds, "Trajectories per environment (seeds 1..N)")
       ->capture_default_str();
@@ -75,6 +76,10 @@ int main(int argc, char** argv) {
   app.add_option("--range-noise", range_noise, "Simulated lidar range noise, m")
       ->capture_default_str();
   app.add_option("--seed-list", seed_list, "Seeds, comma-separated (instead of 1..--seeds)");
+  app.add_option("--noise-seed", noise_seed,
+                 "Seed of the simulated noise for every run (0: each run's own seed): the same "
+                 "trajectories under another noise draw")
+      ->capture_default_str();
   app.add_flag("--fix-scale", fix_scale, "Hold the scale at its truth (6-DoF)");
   app.add_option("--max-errors", max_errors,
                  "Fail (exit 1) when a run's error exceeds these: x,y,z,roll,pitch,yaw,scale in "
@@ -135,6 +140,7 @@ int main(int argc, char** argv) {
       SimOptions sim;
       sim.env = env;
       sim.seed = static_cast<std::uint32_t>(seed);
+      sim.noise_seed = noise_seed;
       sim.duration = duration;
       sim.beam_step = deg2rad(beam_deg);
       sim.pose_noise_pos = noise_pos;
@@ -209,11 +215,13 @@ int main(int argc, char** argv) {
       buf, sizeof buf,
       "\nEach cell: rqecal mean (std) / the paper's mean absolute error. %s cost, %s "
       "cutoff, schedule %s, sigma %.3g m, %s, %d seeds, %.0f s logs, %.2f° beams, pose "
-      "noise %.3g m / %.3g°, pose smoothing %.2f s, range smoothing %.3g°, thinning %zu; %.0f s "
-      "in all.\n",
+      "noise %.3g m / %.3g°%s, pose smoothing %.2f s, range smoothing %.3g°, thinning %zu; "
+      "%.0f s in all.\n",
       cost.c_str(), cutoff.c_str(), schedule.c_str(), sigma,
       fix_scale ? "scale held (6-DoF)" : "all seven parameters", static_cast<int>(seed_ids.size()),
-      duration, beam_deg, noise_pos, noise_rot_deg, smooth, smooth_ranges_deg, thin, total_seconds);
+      duration, beam_deg, noise_pos, noise_rot_deg,
+      noise_seed != 0 ? (" (noise seed " + std::to_string(noise_seed) + ")").c_str() : "", smooth,
+      smooth_ranges_deg, thin, total_seconds);
   md += buf;
   write_text_file(out + ".csv", csv);
   write_text_file(out + ".md", md);

@@ -199,6 +199,40 @@ TEST(Simulate, SameSeedSameLogOtherSeedOtherLog) {
   EXPECT_TRUE(ranges_differ);
 }
 
+// The noise seed draws new noise on the same trajectory: without noise its logs are the seed's,
+// bit for bit; with noise the poses and ranges differ by noise alone, and the guess stays.
+TEST(Simulate, NoiseSeedKeepsTheTrajectory) {
+  SimOptions o;
+  o.duration = 2;
+  const SimLog own = simulate(o);
+  o.noise_seed = o.seed;
+  const SimLog same = simulate(o);
+  o.noise_seed = 7;
+  const SimLog other = simulate(o);
+  ASSERT_EQ(other.poses.size(), own.poses.size());
+  double largest_step = 0;
+  for (std::size_t j = 0; j < own.poses.size(); ++j) {
+    EXPECT_EQ(same.poses[j].t_G_C, own.poses[j].t_G_C);
+    largest_step = std::max(largest_step, (other.poses[j].t_G_C - own.poses[j].t_G_C).norm());
+  }
+  EXPECT_GT(largest_step, 0.05);  // two 5 cm draws per axis
+  EXPECT_LT(largest_step, 0.6);   // 10 sigma of their difference, not another trajectory
+  EXPECT_EQ(other.initial.to_array(), own.initial.to_array());
+
+  o.pose_noise_pos = o.pose_noise_rot = o.range_noise = 0;
+  o.noise_seed = 0;
+  const SimLog clean = simulate(o);
+  o.noise_seed = 7;
+  const SimLog clean_other = simulate(o);
+  for (std::size_t j = 0; j < clean.poses.size(); ++j) {
+    EXPECT_EQ(clean_other.poses[j].t_G_C, clean.poses[j].t_G_C);
+    EXPECT_EQ(clean_other.poses[j].q_G_C.coeffs(), clean.poses[j].q_G_C.coeffs());
+  }
+  for (std::size_t k = 0; k < clean.scans.size(); ++k) {
+    EXPECT_EQ(clean_other.scans[k].ranges, clean.scans[k].ranges);
+  }
+}
+
 // ---- Ranges computed by hand ----
 // The room is the interior of [-5, 5] x [-4, 4] x [0, 3] with furniture near the walls (bookshelf,
 // desk, cabinet, sofa, pillar: kRoomBoxes below); the platform's centre is (0, 0, 1.2).

@@ -19,7 +19,10 @@ namespace rqecal {
 
 struct SimOptions {
   std::string env = "room";  // room, parking, plane_city, forest, triangles
-  std::uint32_t seed = 1;
+  std::uint32_t seed = 1;    // the motion, the initial guess and (by default) the noise
+  // The range and pose noise draws; 0 uses `seed`. Another value keeps the trajectory and draws
+  // new noise, which tells a bias of the method from the variance of one draw.
+  std::uint32_t noise_seed = 0;
   double duration = 20;  // s
 
   // Lidar (Hokuyo UTM-30LX as modelled in the paper).
