@@ -9,6 +9,9 @@
 // Shares gaussian_of_s() and reduce_group() with rqe_sum.cl, compiled in front of this file.
 
 #define KEY_BITS 21
+#ifndef SHORT_ROW
+#define SHORT_ROW 0
+#endif
 #define KEY_MASK ((1UL << KEY_BITS) - 1UL)
 
 inline long key_y(const ulong key) { return (long)((key >> KEY_BITS) & KEY_MASK); }
@@ -152,9 +155,12 @@ inline void visit_partners(const Points* pts, const Grid* g, const uint i, const
     const REAL ey = max(gap_to_cell(py, cy + k % 3 - 1, g->lo_y, h) - slack - g->move, (REAL)0);
     const REAL e2 = ey * ey + ez * ez;
     if (e2 > r2) continue;
-    const REAL w = sqrt(r2 - e2) + slack + g->move;
-    const uint b = first_x_at_least(g->x0, row.x, row.y, px - w);
-    const uint e = first_x_at_least(g->x0, b, row.y, nextafter(px + w, (REAL)INFINITY));
+    uint b = row.x, e = row.y;
+    if (e - b > SHORT_ROW) {  // a short row is cheaper to read whole than to search
+      const REAL w = sqrt(r2 - e2) + slack + g->move;
+      b = first_x_at_least(g->x0, row.x, row.y, px - w);
+      e = first_x_at_least(g->x0, b, row.y, nextafter(px + w, (REAL)INFINITY));
+    }
     if (only_after) {
       accumulate(pts, i, max(b, i + 1), e, acc);
     } else {
