@@ -297,6 +297,13 @@ TEST(OpenCl, DeviceGridMatchesBruteForce) {
   for (const bool with_covariance : {false, true}) {
     WorldCloud cloud = random_cloud(2000, with_covariance, 9);
     for (auto& p : cloud.p_G) p = 3.0 * p - Eigen::Vector3d(1.5, 1.5, 10);  // many cells, < 0
+    // And a dense clump, so that rows are both shorter and longer than the kernel reads whole.
+    const WorldCloud clump = random_cloud(700, with_covariance, 10);
+    for (std::size_t i = 0; i < clump.size(); ++i) {
+      cloud.p_G.push_back(0.3 * clump.p_G[i] - Eigen::Vector3d(0.1, 0.1, 10));
+      cloud.cov.push_back(clump.cov[i]);
+      cloud.scan.push_back(clump.scan[i] + 40);
+    }
     cloud.p_G.push_back(cloud.p_G[5]);                                      // a duplicate point
     cloud.cov.push_back(cloud.cov[5]);
     cloud.scan.push_back(cloud.scan.back() + 1);

@@ -123,8 +123,7 @@ std::shared_ptr<Runtime> runtime_for(const cl::Device& device, int work_group_si
   const std::string defines =
       "#define REAL double\n#define REALV double" + std::to_string(kVectorWidth) + "\n#define VW " +
       std::to_string(kVectorWidth) + "\n#define WG " + std::to_string(work_group_size) +
-      "\n#define ITEMS " + std::to_string(kItemsPerWorkItem) + "\n" +
-      (std::getenv("RQECAL_SHORT_ROW") ? std::string("#define SHORT_ROW ") + std::getenv("RQECAL_SHORT_ROW") + "\n" : std::string());
+      "\n#define ITEMS " + std::to_string(kItemsPerWorkItem) + "\n";
   const std::string key = std::to_string(reinterpret_cast<std::uintptr_t>(device())) + "|" +
                           defines + "|" + std::to_string(std::hash<std::string>{}(source));
   static std::mutex mutex;
