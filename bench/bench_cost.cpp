@@ -153,28 +153,26 @@ BENCHMARK(BM_Evaluate_OpenClGrid_Calibrate)
     ->Unit(benchmark::kMillisecond)
     ->UseRealTime();
 BENCHMARK(BM_Evaluate_OpenClGrid_Sparse)->Arg(26)->Unit(benchmark::kMillisecond)->UseRealTime();
-BENCHMARK(BM_Reuse_OpenClGrid_Sparse)
-    ->Args({26, 0})
-    ->Args({26, 10})
-    ->Args({26, 25})
-    ->Unit(benchmark::kMillisecond)
-    ->UseRealTime();
-BENCHMARK(BM_Rebuild_OpenClGrid_Sparse)
-    ->Args({26, 10})
-    ->Args({26, 25})
-    ->Unit(benchmark::kMillisecond)
-    ->UseRealTime();
-BENCHMARK(BM_Reuse_OpenClGrid_Calibrate)
-    ->Args({10, 0})
-    ->Args({10, 10})
-    ->Args({10, 25})
-    ->Unit(benchmark::kMillisecond)
-    ->UseRealTime();
-BENCHMARK(BM_Rebuild_OpenClGrid_Calibrate)
-    ->Args({10, 10})
-    ->Args({10, 25})
-    ->Unit(benchmark::kMillisecond)
-    ->UseRealTime();
+// The device grid's skin benchmarks on their log (seconds), at skins of 0, 10 and 25 % of the
+// radius (Rebuild at 0 is the plain grid, moved every time).
+const bool kSkinBenchmarksRegistered = [] {
+  struct Entry {
+    const char* name;
+    void (*fn)(benchmark::State&);
+    int seconds;
+  };
+  for (const Entry& e :
+       {Entry{"BM_Reuse_OpenClGrid_Sparse", BM_Reuse_OpenClGrid_Sparse, 26},
+        Entry{"BM_Rebuild_OpenClGrid_Sparse", BM_Rebuild_OpenClGrid_Sparse, 26},
+        Entry{"BM_Reuse_OpenClGrid_Calibrate", BM_Reuse_OpenClGrid_Calibrate, 10},
+        Entry{"BM_Rebuild_OpenClGrid_Calibrate", BM_Rebuild_OpenClGrid_Calibrate, 10}}) {
+    benchmark::RegisterBenchmark(e.name, e.fn)
+        ->ArgsProduct({{e.seconds}, {0, 10, 25}})
+        ->Unit(benchmark::kMillisecond)
+        ->UseRealTime();
+  }
+  return true;
+}();
 BENCHMARK(BM_Reuse_Cpu)->Arg(2)->Arg(10)->Unit(benchmark::kMillisecond)->UseRealTime();
 BENCHMARK(BM_Reuse_OpenClList)->Arg(2)->Arg(10)->Unit(benchmark::kMillisecond)->UseRealTime();
 

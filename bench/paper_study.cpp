@@ -24,11 +24,11 @@ const std::map<std::string, std::array<double, 7>> kPaper = {
     {"forest", {4.6, 3.9, 2.9, 0.32, 0.074, 0.35, 0.73}},
     {"triangles", {3.0, 2.9, 4.6, 0.64, 0.10, 0.61, 0.47}}};
 
-std::array<double, 7> errors(const Calibration& c, const Calibration& truth) {
-  return {1000 * std::abs(c.x - truth.x),           1000 * std::abs(c.y - truth.y),
-          1000 * std::abs(c.z - truth.z),           rad2deg(std::abs(c.roll - truth.roll)),
-          rad2deg(std::abs(c.pitch - truth.pitch)), rad2deg(std::abs(c.yaw - truth.yaw)),
-          1000 * std::abs(c.scale - truth.scale)};
+// Result minus truth in the table's units: mm, degrees, 1e-3.
+std::array<double, 7> signed_errors(const Calibration& c, const Calibration& truth) {
+  return {1000 * (c.x - truth.x),        1000 * (c.y - truth.y),         1000 * (c.z - truth.z),
+          rad2deg(c.roll - truth.roll),  rad2deg(c.pitch - truth.pitch), rad2deg(c.yaw - truth.yaw),
+          1000 * (c.scale - truth.scale)};
 }
 
 }  // namespace
@@ -175,13 +175,11 @@ int main(int argc, char** argv) {
       }
       CostFunction cost_function(scans, poses, cost_options, make_opencl_backend());
       const double truth_cost = cost_function.evaluate(log.truth).cost;
-      const auto e = errors(r.result, log.truth);
+      const std::array<double, 7> d = signed_errors(r.result, log.truth);
       std::fprintf(stderr, "signed %s %d: %.3f %.3f %.3f mm %.4f %.4f %.4f deg %.4f e-3\n",
-                   env.c_str(), seed, 1000 * (r.result.x - log.truth.x),
-                   1000 * (r.result.y - log.truth.y), 1000 * (r.result.z - log.truth.z),
-                   rad2deg(r.result.roll - log.truth.roll),
-                   rad2deg(r.result.pitch - log.truth.pitch), rad2deg(r.result.yaw - log.truth.yaw),
-                   1000 * (r.result.scale - log.truth.scale));
+                   env.c_str(), seed, d[0], d[1], d[2], d[3], d[4], d[5], d[6]);
+      std::array<double, 7> e;
+      for (std::size_t c = 0; c < e.size(); ++c) e[c] = std::abs(d[c]);
       runs.push_back(e);
       for (std::size_t c = 0; c < e.size(); ++c) {
         if (!(e[c] <= bounds[c])) {

@@ -9,14 +9,15 @@
 // Shares gaussian_of_s() and reduce_group() with rqe_sum.cl, compiled in front of this file.
 
 #define KEY_BITS 21
-// Rows of at most this many points are read whole: the two binary searches cost more than the
-// candidates they save (sparse log 492-516 -> 369-397 ms; dense logs within noise; 32 was slower
-// on the 2 s point-mean row, bench/RESULTS.md).
-#define SHORT_ROW 64
 #define KEY_MASK ((1UL << KEY_BITS) - 1UL)
 
 inline long key_y(const ulong key) { return (long)((key >> KEY_BITS) & KEY_MASK); }
 inline long key_z(const ulong key) { return (long)(key >> (2 * KEY_BITS)); }
+
+// Rows of at most this many points are read whole: the two binary searches cost more than the
+// candidates they save (sparse log 492-516 -> 369-397 ms; dense logs within noise; 32 was slower
+// on the 2 s point-mean row, bench/RESULTS.md).
+#define SHORT_ROW 64
 
 #define VLOAD XCAT(vload, VW)
 #define VSTORE XCAT(vstore, VW)

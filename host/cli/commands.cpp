@@ -651,23 +651,22 @@ void add_simulate_command(CLI::App& app) {
     if (ec) throw Error(dir + ": cannot create the output folder: " + ec.message());
     write_tum_poses(dir + "/poses.txt", log.poses);
     write_scans(dir + "/scans.txt", log.scans);
-    const json truth_json = {
-        {"calibration", calibration_json(log.truth)},
-        {"initial", calibration_json(log.initial)},
-        {"env", options.env},
-        {"seed", options.seed},
-        {"noise_seed", options.noise_seed != 0 ? options.noise_seed : options.seed},
-        {"duration", options.duration},
-        {"lidar",
-         {{"rate_hz", options.lidar_rate},
-          {"fov_deg", *fov_deg},
-          {"beam_deg", *beam_deg},
-          {"range_max", options.range_max},
-          {"range_noise", options.range_noise}}},
-        {"poses",
-         {{"rate_hz", options.pose_rate},
-          {"noise_pos", options.pose_noise_pos},
-          {"noise_rot_deg", *rot_noise_deg}}}};
+    const json truth_json = {{"calibration", calibration_json(log.truth)},
+                             {"initial", calibration_json(log.initial)},
+                             {"env", options.env},
+                             {"seed", options.seed},
+                             {"noise_seed", options.noise_seed_used()},
+                             {"duration", options.duration},
+                             {"lidar",
+                              {{"rate_hz", options.lidar_rate},
+                               {"fov_deg", *fov_deg},
+                               {"beam_deg", *beam_deg},
+                               {"range_max", options.range_max},
+                               {"range_noise", options.range_noise}}},
+                             {"poses",
+                              {{"rate_hz", options.pose_rate},
+                               {"noise_pos", options.pose_noise_pos},
+                               {"noise_rot_deg", *rot_noise_deg}}}};
     write_text_file(dir + "/truth.json", truth_json.dump(2) + "\n");
     std::printf("wrote %s/poses.txt (%zu poses), scans.txt (%zu scans), truth.json\n", dir.c_str(),
                 log.poses.size(), log.scans.size());

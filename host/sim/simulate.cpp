@@ -741,8 +741,7 @@ SimLog simulate(const SimOptions& options) {
       static_cast<int>(std::floor(options.field_of_view / options.beam_step + 1e-9)) + 1;
   const double angle_min = -options.field_of_view / 2;
   ScanCaster caster(world, num_beams, angle_min, options.beam_step, options.range_max);
-  const std::uint32_t noise_seed = options.noise_seed != 0 ? options.noise_seed : options.seed;
-  Rng range_rng(noise_seed, kRangeNoiseStream);
+  Rng range_rng(options.noise_seed_used(), kRangeNoiseStream);
   const Matrix3d R_C_L = truth.R_C_L();
   const Vector3d t_C_L = truth.t_C_L();
   for (long k = 0;; ++k) {
@@ -772,7 +771,7 @@ SimLog simulate(const SimOptions& options) {
   const double extra = std::max(0.5, std::abs(truth.time_offset) + 0.2);
   const long j_begin = -static_cast<long>(std::ceil(extra * options.pose_rate));
   const long j_end = static_cast<long>(std::ceil((options.duration + extra) * options.pose_rate));
-  Rng pose_rng(noise_seed, kPoseNoiseStream);
+  Rng pose_rng(options.noise_seed_used(), kPoseNoiseStream);
   log.poses.reserve(static_cast<std::size_t>(j_end - j_begin + 1));
   Eigen::Quaterniond previous(1, 0, 0, 0);
   for (long j = j_begin; j <= j_end; ++j) {

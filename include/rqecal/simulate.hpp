@@ -23,6 +23,7 @@ struct SimOptions {
   // The range and pose noise draws; 0 uses `seed`. Another value keeps the trajectory and draws
   // new noise, which tells a bias of the method from the variance of one draw.
   std::uint32_t noise_seed = 0;
+  std::uint32_t noise_seed_used() const { return noise_seed != 0 ? noise_seed : seed; }
   double duration = 20;  // s
 
   // Lidar (Hokuyo UTM-30LX as modelled in the paper).
