@@ -101,7 +101,7 @@ double CostFunction::resolve_radius(const Calibration& reference) {
 
 double CostFunction::search_skin(const Calibration& reference) {
   const double r = radius_ > 0 ? radius_ : resolve_radius(reference);
-  return options_.device_grid && backend_->has_device_grid() ? 0.0 : 0.5 * r;
+  return options_.device_grid && backend_->has_device_grid() ? 0.1 * r : 0.5 * r;
 }
 
 KernelSums CostFunction::list_sum() {

@@ -42,18 +42,21 @@ typedef struct {
   int isotropic, taper;
 } Points;
 
-// Per work-item accumulators, one lane per vector lane, added in lane order at the end.
+// Per work-item accumulators, one lane per vector lane: exact sums of biased terms
+// (to_fixed_biased_v), the vector steps that added them, and the count.
 typedef struct {
-  REALV sum, weight;
+  ULONGV sum, weight;
   LONGV count;
+  ulong steps;
 } Lanes;
 
-inline REAL lane_sum(const REALV v) {
-  REAL lanes[VW];
+// The lanes' sum with the biases of `steps` terms per lane taken off.
+inline ulong lane_sum(const ULONGV v, const ulong steps) {
+  ulong lanes[VW];
   VSTORE(v, 0, lanes);
-  REAL s = 0;
+  ulong s = 0;
   for (int k = 0; k < VW; ++k) s += lanes[k];
-  return s;
+  return s - (ulong)VW * steps * FIX_BIAS;
 }
 
 inline uint lane_count(const LONGV v) {
@@ -64,9 +67,9 @@ inline uint lane_count(const LONGV v) {
   return n;
 }
 
-// Adds point i's pairs with partners [begin, end), VW partners at a time. Without point
-// covariances (isotropic) every pair has S = s2 I, so the sum is of exp(-d^2 / (2 s2)) alone and
-// the caller applies the common normalisation once.
+// Adds point i's pairs with partners [begin, end), VW partners at a time, in units of the peak
+// N(0; s2 I). Without point covariances (isotropic) every pair has S = s2 I, so that is
+// exp(-d^2 / (2 s2)) alone.
 inline void accumulate(const Points* pts, const uint i, const uint begin, const uint end,
                        Lanes* acc) {
   const uint n = pts->stride;
@@ -94,17 +97,19 @@ inline void accumulate(const Points* pts, const uint i, const uint begin, const 
       g = gaussian_of_s_v(
           dx, dy, dz, c[i] + VLOAD(0, c + j) + s2, c[n + i] + VLOAD(0, c + n + j),
           c[2 * n + i] + VLOAD(0, c + 2 * n + j), c[3 * n + i] + VLOAD(0, c + 3 * n + j) + s2,
-          c[4 * n + i] + VLOAD(0, c + 4 * n + j), c[5 * n + i] + VLOAD(0, c + 5 * n + j) + s2);
+          c[4 * n + i] + VLOAD(0, c + 4 * n + j), c[5 * n + i] + VLOAD(0, c + 5 * n + j) + s2,
+          s2 * s2 * s2);
     }
     const REALV zero = 0;
     g = select(zero, g, ok);
     if (pts->taper) {
       const REALV u = 1 - d2 * inv_r2, w = select(zero, u * u, ok);
-      acc->sum += w * g;
-      acc->weight += w;
+      acc->sum += to_fixed_biased_v(w * g);
+      acc->weight += to_fixed_biased_v(w);
     } else {
-      acc->sum += g;
+      acc->sum += to_fixed_biased_v(g);
     }
+    ++acc->steps;
     acc->count -= ok;  // true lanes are -1
   }
 }
@@ -186,9 +191,6 @@ inline Grid make_grid(const REAL lo_y, const REAL lo_z, const REAL h, const REAL
   return g;
 }
 
-// N(0; s2 I), the common normalisation of the isotropic sums.
-inline REAL isotropic_norm(const REAL s2) { return 1.0 / sqrt(TWO_PI_CUBED * s2 * s2 * s2); }
-
 #define GRID_KERNEL_ARGS                                                                        \
   __global const REAL *p, __global const REAL *cov, __global const uint *scan,                  \
       __global const ulong *cell_keys, __global const uint2 *rows,                              \
@@ -196,65 +198,63 @@ inline REAL isotropic_norm(const REAL s2) { return 1.0 / sqrt(TWO_PI_CUBED * s2 
       const uint stride, const REAL lo_y, const REAL lo_z, const REAL h, const REAL move,       \
       const REAL r2, const REAL s2, const uint min_gap, const int isotropic, const int taper
 
+// A point's weight: the sum of its partners' taper weights, or without the taper their number.
+inline ulong point_weight(const Lanes* acc, const uint count, const int taper) {
+  return taper ? lane_sum(acc->weight, acc->steps) : (ulong)count << FIX_BITS;
+}
+
 __kernel __attribute__((reqd_work_group_size(WG, 1, 1))) void grid_sum(
-    GRID_KERNEL_ARGS, __global REAL* partial_sums, __global REAL* partial_weights,
-    __global uint* partial_counts, __global REAL* partial_self) {
-  __local REAL sums[WG], weights[WG];
-  __local uint counts[WG];
+    GRID_KERNEL_ARGS, __global ulong* partial_fixed, __global uint* partial_counts,
+    __global ulong* partial_self, __global uint* partial_self_counts) {
+  __local ulong halves[4 * WG];
+  __local uint counts[2 * WG];
   const uint i = get_global_id(0);
-  REAL sum = 0, weight = 0, self = 0;
+  ulong sum = 0, weight = 0, self = 0;
   uint count = 0;
   if (i < n_points) {
     const Points pts = make_points(p, cov, scan, stride, r2, s2, min_gap, isotropic, taper);
     const Grid grid = make_grid(lo_y, lo_z, h, move, cell_keys, rows, x0);
-    Lanes acc = {0, 0, 0};
+    Lanes acc = {0, 0, 0, 0};
     visit_partners(&pts, &grid, i, point_cell[i], 1, &acc);
-    sum = lane_sum(acc.sum);
-    weight = lane_sum(acc.weight);
+    sum = lane_sum(acc.sum, acc.steps);
     count = lane_count(acc.count);
-    const REAL norm = isotropic_norm(s2);
-    if (isotropic) sum *= norm;
-    if (!taper) weight = count;
+    weight = point_weight(&acc, count, taper);
     if (min_gap == 0) {
-      self = isotropic ? norm
-                       : gaussian_of_s(0, 0, 0, 2 * cov[i] + s2, 2 * cov[stride + i],
-                                       2 * cov[2 * stride + i], 2 * cov[3 * stride + i] + s2,
-                                       2 * cov[4 * stride + i], 2 * cov[5 * stride + i] + s2);
+      self = to_fixed(isotropic ? 1
+                                : gaussian_of_s(0, 0, 0, 2 * cov[i] + s2, 2 * cov[stride + i],
+                                                2 * cov[2 * stride + i], 2 * cov[3 * stride + i] + s2,
+                                                2 * cov[4 * stride + i], 2 * cov[5 * stride + i] + s2,
+                                                s2 * s2 * s2));
     }
   }
-  const uint groups = get_num_groups(0);
-  reduce_group(sums, weights, counts, sum, weight, count, partial_sums, partial_weights,
+  reduce_group(halves, counts, sum, weight, count, count >= MAX_PARTNERS, partial_fixed,
                partial_counts);
   // The self terms reuse the local buffers after the first reduction.
-  reduce_group(sums, weights, counts, self, 0, 0, partial_self, partial_weights + groups,
-               partial_counts + groups);
+  reduce_group(halves, counts, self, 0, 0, 0, partial_self, partial_self_counts);
 }
 
 // The per-point mean: every point averages the (weighted) Gaussians over its own partners, so
 // each pair is met twice, once from each end. Group sums: sum of the point means, number of
-// points with a partner, partner count (twice the pairs).
+// points with a partner (both exact, in FIX_BITS units), partner count (twice the pairs).
 __kernel __attribute__((reqd_work_group_size(WG, 1, 1))) void grid_point_mean(
-    GRID_KERNEL_ARGS, __global REAL* partial_sums, __global REAL* partial_weights,
-    __global uint* partial_counts) {
-  __local REAL sums[WG], weights[WG];
-  __local uint counts[WG];
+    GRID_KERNEL_ARGS, __global ulong* partial_fixed, __global uint* partial_counts) {
+  __local ulong halves[4 * WG];
+  __local uint counts[2 * WG];
   const uint i = get_global_id(0);
-  REAL mean = 0, used = 0;
+  ulong mean = 0, used = 0;
   uint count = 0;
   if (i < n_points) {
     const Points pts = make_points(p, cov, scan, stride, r2, s2, min_gap, isotropic, taper);
     const Grid grid = make_grid(lo_y, lo_z, h, move, cell_keys, rows, x0);
-    Lanes acc = {0, 0, 0};
+    Lanes acc = {0, 0, 0, 0};
     visit_partners(&pts, &grid, i, point_cell[i], 0, &acc);
-    REAL sum = lane_sum(acc.sum), weight = lane_sum(acc.weight);
     count = lane_count(acc.count);
-    if (!taper) weight = count;
+    const ulong weight = point_weight(&acc, count, taper);
     if (count > 0 && weight > 0) {
-      if (isotropic) sum *= isotropic_norm(s2);
-      mean = sum / weight;
-      used = 1;
+      mean = to_fixed((REAL)lane_sum(acc.sum, acc.steps) / (REAL)weight);
+      used = 1UL << FIX_BITS;
     }
   }
-  reduce_group(sums, weights, counts, mean, used, count, partial_sums, partial_weights,
+  reduce_group(halves, counts, mean, used, count, count >= MAX_PARTNERS, partial_fixed,
                partial_counts);
 }

@@ -3,8 +3,8 @@
 // size), ITEMS (pairs per work-item).
 // Points: p (3 per point), cov (upper triangle xx xy xz yy yz zz per point), scan (index of the
 // point's scan). Pairs whose scans are fewer than min_gap apart are skipped.
-// Each work-group writes one partial sum and count; the host adds them in order, so the result is
-// the same bits on every run and for any number of threads.
+// Sums are exact (see to_fixed), so the result is the same bits on every run, for any number of
+// threads and for any order of the terms: a kept grid, a new one and a pair list agree.
 
 #pragma OPENCL EXTENSION cl_khr_fp64 : enable
 
@@ -39,53 +39,82 @@ DEFINE_EXP_NONPOSITIVE(exp_nonpositive, REAL, long, as_double, as_long)
 DEFINE_EXP_NONPOSITIVE(exp_nonpositive_v, REALV, XCAT(long, VW), XCAT(as_double, VW),
                        XCAT(as_long, VW))
 
-// N(d; S) for S = (xx xy xz; xy yy yz; xz yz zz), with the inverse from the adjugate. One body
-// for the scalar type and the vector type of the grid kernels (REALV, VW lanes).
-#define DEFINE_GAUSSIAN_OF_S(NAME, T, EXP)                                                \
-  inline T NAME(T dx, T dy, T dz, T xx, T xy, T xz, T yy, T yz, T zz) {                   \
-    const T c_xx = yy * zz - yz * yz, c_xy = xz * yz - xy * zz, c_xz = xy * yz - xz * yy; \
-    const T c_yy = xx * zz - xz * xz, c_yz = xy * xz - xx * yz, c_zz = xx * yy - xy * xy; \
-    const T det = xx * c_xx + xy * c_xy + xz * c_xz;                                      \
-    const T quad = dx * (c_xx * dx + c_xy * dy + c_xz * dz) +                             \
-                   dy * (c_xy * dx + c_yy * dy + c_yz * dz) +                             \
-                   dz * (c_xz * dx + c_yz * dy + c_zz * dz);                              \
-    return EXP(-0.5 * quad / det) / sqrt(TWO_PI_CUBED * det);                             \
+// The kernels' Gaussians are in units of the isotropic peak N(0; s2 I), the largest value any
+// pair can have (every S is at least s2 I), so each term lies in [0, 1]; the host multiplies the
+// sums by that peak once.
+// N(d; S) / N(0; s2 I) for S = (xx xy xz; xy yy yz; xz yz zz), s2_cubed = s2^3, with the inverse
+// from the adjugate. One body for the scalar type and the vector type of the grid kernels (REALV,
+// VW lanes).
+#define DEFINE_GAUSSIAN_OF_S(NAME, T, EXP)                                                   \
+  inline T NAME(T dx, T dy, T dz, T xx, T xy, T xz, T yy, T yz, T zz, const REAL s2_cubed) { \
+    const T c_xx = yy * zz - yz * yz, c_xy = xz * yz - xy * zz, c_xz = xy * yz - xz * yy;    \
+    const T c_yy = xx * zz - xz * xz, c_yz = xy * xz - xx * yz, c_zz = xx * yy - xy * xy;    \
+    const T det = xx * c_xx + xy * c_xy + xz * c_xz;                                         \
+    const T quad = dx * (c_xx * dx + c_xy * dy + c_xz * dz) +                                \
+                   dy * (c_xy * dx + c_yy * dy + c_yz * dz) +                                \
+                   dz * (c_xz * dx + c_yz * dy + c_zz * dz);                                 \
+    return EXP(-0.5 * quad / det) * sqrt(s2_cubed / det);                                    \
   }
 DEFINE_GAUSSIAN_OF_S(gaussian_of_s, REAL, exp_nonpositive)
 DEFINE_GAUSSIAN_OF_S(gaussian_of_s_v, REALV, exp_nonpositive_v)
 
-// N(d; S), S = A + B + s2 I (A, B: upper triangles xx xy xz yy yz zz).
+// N(d; S) / N(0; s2 I), S = A + B + s2 I (A, B: upper triangles xx xy xz yy yz zz).
 inline REAL gaussian(REAL dx, REAL dy, REAL dz, __global const REAL* A, __global const REAL* B,
                      REAL s2) {
   return gaussian_of_s(dx, dy, dz, A[0] + B[0] + s2, A[1] + B[1], A[2] + B[2], A[3] + B[3] + s2,
-                       A[4] + B[4], A[5] + B[5] + s2);
+                       A[4] + B[4], A[5] + B[5] + s2, s2 * s2 * s2);
+}
+
+// Exact sums. Every term (a Gaussian in peak units, a taper weight: both in [0, 1]) is rounded
+// once to a multiple of 2^-FIX_BITS and added as an integer, so no sum depends on the order of
+// its terms; the host adds the groups' integers in 128 bits. A point's sum stays below 2^63 while
+// it has fewer than MAX_PARTNERS partners; the kernels flag a point with more.
+#define FIX_BITS 40
+#define FIX_ONE 1099511627776.0
+#define MAX_PARTNERS (1u << 22)
+#define ULONGV XCAT(ulong, VW)
+
+// Adding 2^52 rounds v 2^40 (in [0, 2^41)) to an integer in the low mantissa bits, so the bits
+// of the sum are that integer plus those of 2^52 (FIX_BIAS). One vector add, where PoCL's
+// convert_ulong8_rte halved the pair throughput; the grid kernels add the biased bits and take
+// the biases off once per point (modulo 2^64, exact while the true sum fits).
+#define FIX_SHIFTER 4503599627370496.0
+#define FIX_BIAS 0x4330000000000000UL
+inline ulong to_fixed(const REAL v) { return as_ulong(v * FIX_ONE + FIX_SHIFTER) - FIX_BIAS; }
+inline ULONGV to_fixed_biased_v(const REALV v) {
+  return XCAT(as_ulong, VW)(v * FIX_ONE + FIX_SHIFTER);
 }
 
 inline uint scan_gap(const uint a, const uint b) { return a > b ? a - b : b - a; }
 
-// Fixed-shape tree reduction in local memory of a (sum, weight, count) triple: deterministic for
-// a given WG. Group g writes element g of each output.
-inline void reduce_group(__local REAL* sums, __local REAL* weights, __local uint* counts, REAL sum,
-                         REAL weight, uint count, __global REAL* partial_sums,
-                         __global REAL* partial_weights, __global uint* partial_counts) {
+// Fixed-shape tree reduction in local memory of exact sums (each below 2^63), a pair count and
+// a count of flagged points, deterministic for a given WG. The sums are reduced as 32-bit halves,
+// which cannot overflow within a group. Group g writes fixed[4g .. 4g + 3] (sum high, sum low,
+// weight high, weight low) and counts[2g], counts[2g + 1] (pairs, flagged points).
+inline void reduce_group(__local ulong* halves, __local uint* counts, const ulong sum,
+                         const ulong weight, const uint count, const uint flagged,
+                         __global ulong* partial_fixed, __global uint* partial_counts) {
   const uint lid = get_local_id(0);
-  sums[lid] = sum;
-  weights[lid] = weight;
-  counts[lid] = count;
+  halves[4 * lid] = sum >> 32;
+  halves[4 * lid + 1] = sum & 0xffffffffUL;
+  halves[4 * lid + 2] = weight >> 32;
+  halves[4 * lid + 3] = weight & 0xffffffffUL;
+  counts[2 * lid] = count;
+  counts[2 * lid + 1] = flagged;
   barrier(CLK_LOCAL_MEM_FENCE);
   for (uint stride = WG / 2; stride > 0; stride >>= 1) {
     if (lid < stride) {
-      sums[lid] += sums[lid + stride];
-      weights[lid] += weights[lid + stride];
-      counts[lid] += counts[lid + stride];
+      for (int k = 0; k < 4; ++k) halves[4 * lid + k] += halves[4 * (lid + stride) + k];
+      counts[2 * lid] += counts[2 * (lid + stride)];
+      counts[2 * lid + 1] += counts[2 * (lid + stride) + 1];
     }
     barrier(CLK_LOCAL_MEM_FENCE);
   }
   if (lid == 0) {
     const uint g = get_group_id(0);
-    partial_sums[g] = sums[0];
-    partial_weights[g] = weights[0];
-    partial_counts[g] = counts[0];
+    for (int k = 0; k < 4; ++k) partial_fixed[4 * g + k] = halves[k];
+    partial_counts[2 * g] = counts[0];
+    partial_counts[2 * g + 1] = counts[1];
   }
 }
 
@@ -99,13 +128,13 @@ inline REAL taper_weight(const REAL d2, const REAL inv_r2) {
 __kernel __attribute__((reqd_work_group_size(WG, 1, 1))) void pair_sum(
     __global const REAL* p, __global const REAL* cov, __global const uint* scan,
     __global const uint* first, __global const uint* second, const uint n_pairs, const REAL r2,
-    const REAL s2, const uint min_gap, const int taper, __global REAL* partial_sums,
-    __global REAL* partial_weights, __global uint* partial_counts) {
-  __local REAL sums[WG], weights[WG];
-  __local uint counts[WG];
+    const REAL s2, const uint min_gap, const int taper, __global ulong* partial_fixed,
+    __global uint* partial_counts) {
+  __local ulong halves[4 * WG];
+  __local uint counts[2 * WG];
   const uint base = get_group_id(0) * (WG * ITEMS) + get_local_id(0);
   const REAL inv_r2 = 1 / r2;
-  REAL sum = 0, weight = 0;
+  ulong sum = 0, weight = 0;
   uint count = 0;
   for (uint k = 0; k < ITEMS; ++k) {
     const uint n = base + k * WG;
@@ -117,31 +146,29 @@ __kernel __attribute__((reqd_work_group_size(WG, 1, 1))) void pair_sum(
       const REAL d2 = dx * dx + dy * dy + dz * dz;
       if (d2 <= r2 && scan_gap(scan[i], scan[j]) >= min_gap) {
         const REAL w = taper ? taper_weight(d2, inv_r2) : 1;
-        sum += w * gaussian(dx, dy, dz, cov + 6 * i, cov + 6 * j, s2);
-        weight += w;
+        sum += to_fixed(w * gaussian(dx, dy, dz, cov + 6 * i, cov + 6 * j, s2));
+        weight += to_fixed(w);
         ++count;
       }
     }
   }
-  reduce_group(sums, weights, counts, sum, weight, count, partial_sums, partial_weights,
-               partial_counts);
+  reduce_group(halves, counts, sum, weight, count, 0, partial_fixed, partial_counts);
 }
 
 __kernel __attribute__((reqd_work_group_size(WG, 1, 1))) void self_sum(
-    __global const REAL* cov, const uint n_points, const REAL s2, __global REAL* partial_sums,
-    __global REAL* partial_weights, __global uint* partial_counts) {
-  __local REAL sums[WG], weights[WG];
-  __local uint counts[WG];
+    __global const REAL* cov, const uint n_points, const REAL s2, __global ulong* partial_fixed,
+    __global uint* partial_counts) {
+  __local ulong halves[4 * WG];
+  __local uint counts[2 * WG];
   const uint base = get_group_id(0) * (WG * ITEMS) + get_local_id(0);
-  REAL sum = 0;
+  ulong sum = 0;
   uint count = 0;
   for (uint k = 0; k < ITEMS; ++k) {
     const uint i = base + k * WG;
     if (i < n_points) {
-      sum += gaussian(0, 0, 0, cov + 6 * i, cov + 6 * i, s2);
+      sum += to_fixed(gaussian(0, 0, 0, cov + 6 * i, cov + 6 * i, s2));
       ++count;
     }
   }
-  reduce_group(sums, weights, counts, sum, count, count, partial_sums, partial_weights,
-               partial_counts);
+  reduce_group(halves, counts, sum, 0, count, 0, partial_fixed, partial_counts);
 }

@@ -2,6 +2,8 @@
 // other. OpenCL runs on PoCL in CI: a missing device is a failure, not a skip.
 #include <gtest/gtest.h>
 
+#include <algorithm>
+#include <numeric>
 #include <random>
 
 #include "rqecal/cost.hpp"
@@ -334,9 +336,12 @@ TEST(OpenCl, DeviceGridMatchesBruteForce) {
 // The kernels' own exp (bounded argument, no special cases) against std::exp, one pair at a time,
 // from d = 0 to a radius of 25 sigma (an exponent down to -156), on every kernel path: the
 // grid's isotropic and covariance lanes and the pair list's scalar Gaussian.
+// Each pair's Gaussian is rounded once to a multiple of 2^-40 of the peak N(0; 2 sigma^2 I) for
+// the exact sums, so far out in the tail the error is that half-step, not relative.
 TEST(OpenCl, EveryPairGaussianMatchesStdExpAcrossTheRadius) {
   auto backend = make_opencl_backend();
-  const double sigma = 0.04, r = 25 * sigma;
+  const double sigma = 0.04, r = 25 * sigma, s2 = 2 * sigma * sigma;
+  const double half_step = std::ldexp(0.5, -40) / std::sqrt(std::pow(2 * M_PI, 3) * s2 * s2 * s2);
   for (const bool with_covariance : {false, true}) {
     double worst = 0;
     for (int k = 0; k <= 200; ++k) {
@@ -353,10 +358,11 @@ TEST(OpenCl, EveryPairGaussianMatchesStdExpAcrossTheRadius) {
       for (const KernelSums& got :
            {backend->grid_sum(two, {r, sigma}), backend->sum(two, pair, {r, sigma})}) {
         ASSERT_EQ(got.pairs, 1u) << "d = " << d;
-        worst = std::max(worst, std::abs(got.pair_sum / want - 1));
+        // The error in units of what is allowed: 1e-13 relative plus the rounding's half-step.
+        worst = std::max(worst, std::abs(got.pair_sum - want) / (1e-13 * want + half_step));
       }
     }
-    EXPECT_LT(worst, 1e-13) << (with_covariance ? "with" : "without") << " covariance";
+    EXPECT_LE(worst, 1.0) << (with_covariance ? "with" : "without") << " covariance";
   }
 }
 
@@ -444,6 +450,59 @@ TEST(OpenCl, DeviceGridWithSkinIsExactWhileKept) {
   params.skin = 0;
   EXPECT_TRUE(backend->grid_sum(cloud, params).searched);  // no skin: built every time
   EXPECT_TRUE(backend->grid_sum(cloud, params).searched);
+}
+
+// The device's sums are exact, so their bits do not depend on the order of the terms: the points
+// shuffled, a grid kept with a skin against one built afresh, a pair list in reverse.
+TEST(OpenCl, SumsAreTheSameBitsInAnyOrder) {
+  const auto same_bits = [](const KernelSums& a, const KernelSums& b) {
+    EXPECT_EQ(a.pairs, b.pairs);
+    EXPECT_EQ(a.pair_sum, b.pair_sum);
+    EXPECT_EQ(a.weight_sum, b.weight_sum);
+    EXPECT_EQ(a.self_sum, b.self_sum);
+  };
+  for (const bool with_covariance : {false, true}) {
+    WorldCloud cloud = random_cloud(3000, with_covariance, 31);
+    for (auto& p : cloud.p_G) p = 2.0 * p;
+    WorldCloud shuffled = cloud;
+    std::vector<std::size_t> order(cloud.size());
+    std::iota(order.begin(), order.end(), 0);
+    std::shuffle(order.begin(), order.end(), std::mt19937(8));
+    for (std::size_t k = 0; k < order.size(); ++k) {
+      shuffled.p_G[k] = cloud.p_G[order[k]];
+      shuffled.cov[k] = cloud.cov[order[k]];
+      shuffled.scan[k] = cloud.scan[order[k]];
+    }
+    // The paper's sum, the tapered mean over pairs, the per-point mean.
+    for (KernelParams params : {KernelParams{0.12, 0.03}, KernelParams{0.12, 0.03, 2, true},
+                                KernelParams{0.12, 0.03, 2, true, true}}) {
+      SCOPED_TRACE(testing::Message() << "covariance " << with_covariance << " gap "
+                                      << params.min_scan_gap << " per point " << params.per_point);
+      const KernelSums plain = make_opencl_backend()->grid_sum(cloud, params);
+      ASSERT_GT(plain.pairs, 1000u);
+      same_bits(plain, make_opencl_backend()->grid_sum(shuffled, params));
+
+      WorldCloud moved = cloud;  // built at `cloud`, evaluated within skin / 2 of it
+      for (std::size_t i = 0; i < moved.size(); ++i) {
+        moved.p_G[i] += Eigen::Vector3d(0.004, -0.003 * (i % 3), 0.002 * (i % 5 == 0));
+      }
+      KernelParams skinned = params;
+      skinned.skin = 0.02;
+      auto kept = make_opencl_backend();
+      kept->grid_sum(cloud, skinned);
+      const KernelSums reused = kept->grid_sum(moved, skinned);
+      EXPECT_FALSE(reused.searched);
+      same_bits(reused, make_opencl_backend()->grid_sum(moved, params));
+
+      if (params.per_point) continue;  // the pair list has no per-point mean
+      PairList pairs, reversed;
+      radius_pairs(cloud.p_G, params.radius, &pairs);
+      reversed.first.assign(pairs.first.rbegin(), pairs.first.rend());
+      reversed.second.assign(pairs.second.rbegin(), pairs.second.rend());
+      same_bits(make_opencl_backend()->sum(cloud, pairs, params),
+                make_opencl_backend()->sum(cloud, reversed, params));
+    }
+  }
 }
 
 TEST(OpenCl, DeviceIsFoundAndKernelsBuild) {

@@ -350,9 +350,9 @@ void add_calibrate_command(CLI::App& app) {
       "--skin", a->skin,
       "Neighbour skin, m: the device grid (cells of radius + skin) or the FLANN pair "
       "list (pairs within radius + skin) is kept while no point moved more than "
-      "skin/2, exactly (default: none for the grid, radius / 2 for FLANN; 0: search "
-      "every evaluation). For the grid radius / 10 measured best, 1.4x faster on sparse "
-      "logs");
+      "skin/2, exactly, with the same result bits (default: radius / 10 for the grid, "
+      "measured best, 1.4x faster on sparse logs; radius / 2 for FLANN; 0: search every "
+      "evaluation)");
   cmd->add_option("--schedule", a->schedule,
                   "Coarse kernels searched first, each from the previous result: "
                   "sigma:radius[:stride],... in m, e.g. 0.2:0.6:4,0.1:0.3:2 (then "

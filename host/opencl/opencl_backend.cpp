@@ -1,11 +1,12 @@
 // The OpenCL engine: per-point data and pair lists live on the device; kernels compute the
-// Gaussian pair sum and return one partial sum per work-group, added on the host in order.
+// Gaussian pair sum and return one exact partial sum per work-group, added on the host.
 #define CL_HPP_TARGET_OPENCL_VERSION 120
 #define CL_HPP_MINIMUM_OPENCL_VERSION 120
 #define CL_HPP_ENABLE_EXCEPTIONS
 #include <CL/opencl.hpp>
 #include <algorithm>
 #include <cctype>
+#include <cmath>
 #include <cstdlib>
 #include <functional>
 #include <map>
@@ -23,6 +24,10 @@ constexpr int kItemsPerWorkItem = 16;
 // Partners per vector step in the grid kernels: 8 doubles fill an AVX-512 register; narrower
 // hardware splits the vector.
 constexpr int kVectorWidth = 8;
+// The kernels' sums are integers in units of 2^-kFixBits of the isotropic peak (FIX_BITS in
+// rqe_sum.cl); a point may have fewer than kMaxPartners partners (MAX_PARTNERS).
+constexpr int kFixBits = 40;
+constexpr std::uint64_t kMaxPartners = 1u << 22;
 
 const char* cl_error_name(cl_int code) {
   switch (code) {
@@ -342,11 +347,10 @@ class OpenClBackend final : public CostBackend {
       }
       const cl::Buffer& x0 = grid_.x0.empty() ? points_ : x0_;  // no skin: x0 is p's x block
       const std::size_t groups = (cloud.size() + wg_ - 1) / wg_;
-      reserve(&partial_sums_, &partial_sums_capacity_, groups * sizeof(double), CL_MEM_WRITE_ONLY);
-      reserve(&partial_self_, &partial_self_capacity_, groups * sizeof(double), CL_MEM_WRITE_ONLY);
-      reserve(&partial_weights_, &partial_weights_capacity_, 2 * groups * sizeof(double),
+      ensure_partials(groups);
+      reserve(&partial_self_, &partial_self_capacity_, 4 * groups * sizeof(cl_ulong),
               CL_MEM_WRITE_ONLY);
-      reserve(&partial_counts_, &partial_counts_capacity_, 2 * groups * sizeof(cl_uint),
+      reserve(&partial_self_counts_, &partial_self_counts_capacity_, 2 * groups * sizeof(cl_uint),
               CL_MEM_WRITE_ONLY);
       cl::Kernel& k = params.per_point ? point_mean_kernel_ : grid_kernel_;
       const auto bind = [&](const auto&... outputs) {
@@ -358,15 +362,26 @@ class OpenClBackend final : public CostBackend {
                  outputs...);
       };
       if (params.per_point) {
-        bind(partial_sums_, partial_weights_, partial_counts_);
+        bind(partial_fixed_, partial_counts_);
       } else {
-        bind(partial_sums_, partial_weights_, partial_counts_, partial_self_);
+        bind(partial_fixed_, partial_counts_, partial_self_, partial_self_counts_);
       }
-      run(k, groups, &sums.pair_sum, &sums.weight_sum, &sums.pairs);
+      run(k, groups);
+      const GroupSums pairs = read_partials(partial_fixed_, partial_counts_, groups);
+      if (pairs.flagged > 0) {
+        throw Error("OpenCL: " + std::to_string(pairs.flagged) + " point(s) have " +
+                    std::to_string(kMaxPartners) +
+                    " or more partners within the radius, more than the exact sums allow; use a "
+                    "smaller radius or thin the log (--thin)");
+      }
+      const double peak = isotropic_peak(params.sigma);
+      sums.pair_sum = peak * pairs.sum;
+      sums.weight_sum = pairs.weight;
+      sums.pairs = pairs.count;
       if (params.per_point) {
         sums.pairs /= 2;  // each pair was met from both ends
       } else if (params.min_scan_gap == 0) {
-        sums.self_sum = sum_partials(partial_self_, groups);
+        sums.self_sum = peak * read_partials(partial_self_, partial_self_counts_, groups).sum;
       }
     } catch (const cl::Error& e) {
       fail(e);
@@ -388,7 +403,7 @@ class OpenClBackend final : public CostBackend {
     KernelSums sums;
     if (cloud.size() == 0) return sums;
     try {
-      const double s2 = 2 * params.sigma * params.sigma;
+      const double s2 = 2 * params.sigma * params.sigma, peak = isotropic_peak(params.sigma);
       upload(cloud, candidates);
       const auto n_pairs = static_cast<cl_uint>(candidates.size());
       const auto n_points = static_cast<cl_uint>(cloud.size());
@@ -397,18 +412,19 @@ class OpenClBackend final : public CostBackend {
         ensure_partials(groups);
         set_args(pair_kernel_, points_, covariances_, scans_, first_, second_, n_pairs,
                  params.radius * params.radius, s2, static_cast<cl_uint>(params.min_scan_gap),
-                 static_cast<cl_int>(params.taper), partial_sums_, partial_weights_,
-                 partial_counts_);
-        run(pair_kernel_, groups, &sums.pair_sum, &sums.weight_sum, &sums.pairs);
+                 static_cast<cl_int>(params.taper), partial_fixed_, partial_counts_);
+        run(pair_kernel_, groups);
+        const GroupSums pairs = read_partials(partial_fixed_, partial_counts_, groups);
+        sums.pair_sum = peak * pairs.sum;
+        sums.weight_sum = pairs.weight;
+        sums.pairs = pairs.count;
       }
       if (params.min_scan_gap > 0) return sums;  // no self terms
       const std::size_t groups = group_count(n_points);
       ensure_partials(groups);
-      set_args(self_kernel_, covariances_, n_points, s2, partial_sums_, partial_weights_,
-               partial_counts_);
-      double weight = 0;
-      std::uint64_t points = 0;
-      run(self_kernel_, groups, &sums.self_sum, &weight, &points);
+      set_args(self_kernel_, covariances_, n_points, s2, partial_fixed_, partial_counts_);
+      run(self_kernel_, groups);
+      sums.self_sum = peak * read_partials(partial_fixed_, partial_counts_, groups).sum;
     } catch (const cl::Error& e) {
       fail(e);
     }
@@ -454,63 +470,74 @@ class OpenClBackend final : public CostBackend {
     }
   }
 
+  // Room for `groups` groups' partials: four exact halves and two counts each (reduce_group).
   void ensure_partials(std::size_t groups) {
-    reserve(&partial_sums_, &partial_sums_capacity_, groups * sizeof(double), CL_MEM_WRITE_ONLY);
-    reserve(&partial_weights_, &partial_weights_capacity_, groups * sizeof(double),
+    reserve(&partial_fixed_, &partial_fixed_capacity_, 4 * groups * sizeof(cl_ulong),
             CL_MEM_WRITE_ONLY);
-    reserve(&partial_counts_, &partial_counts_capacity_, groups * sizeof(cl_uint),
+    reserve(&partial_counts_, &partial_counts_capacity_, 2 * groups * sizeof(cl_uint),
             CL_MEM_WRITE_ONLY);
   }
 
-  // The first `groups` doubles of `partials`, added in order.
-  double sum_partials(const cl::Buffer& partials, std::size_t groups) {
-    host_sums_.resize(groups);
-    rt_->queue.enqueueReadBuffer(partials, CL_TRUE, 0, groups * sizeof(double), host_sums_.data());
-    double s = 0;
-    for (std::size_t g = 0; g < groups; ++g) s += host_sums_[g];  // fixed order: deterministic
-    return s;
+  // N(0; 2 sigma^2 I): the kernels' unit.
+  static double isotropic_peak(double sigma) {
+    const double s2 = 2 * sigma * sigma;
+    return 1 / std::sqrt(std::pow(2 * M_PI, 3) * s2 * s2 * s2);
   }
 
-  void run(cl::Kernel& kernel, std::size_t groups, double* sum, double* weight,
-           std::uint64_t* count) {
+  void run(cl::Kernel& kernel, std::size_t groups) {
     rt_->queue.enqueueNDRangeKernel(kernel, cl::NullRange, cl::NDRange(groups * wg_),
                                     cl::NDRange(wg_));
-    host_sums_.resize(2 * groups);
-    host_counts_.resize(groups);
-    rt_->queue.enqueueReadBuffer(partial_sums_, CL_FALSE, 0, groups * sizeof(double),
-                                 host_sums_.data());
-    rt_->queue.enqueueReadBuffer(partial_weights_, CL_FALSE, 0, groups * sizeof(double),
-                                 host_sums_.data() + groups);
-    rt_->queue.enqueueReadBuffer(partial_counts_, CL_TRUE, 0, groups * sizeof(cl_uint),
+  }
+
+  struct GroupSums {
+    double sum = 0, weight = 0;  // in the kernels' unit
+    std::uint64_t count = 0, flagged = 0;
+  };
+
+  // The groups' exact partials added as 32-bit halves (no total can overflow: a work-item's sum
+  // is below 2^63 and there are fewer than 2^31 of them), then carried into one representation,
+  // so the result is the same bits whatever the order of the terms.
+  GroupSums read_partials(const cl::Buffer& fixed, const cl::Buffer& counts, std::size_t groups) {
+    host_fixed_.resize(4 * groups);
+    host_counts_.resize(2 * groups);
+    rt_->queue.enqueueReadBuffer(fixed, CL_FALSE, 0, 4 * groups * sizeof(cl_ulong),
+                                 host_fixed_.data());
+    rt_->queue.enqueueReadBuffer(counts, CL_TRUE, 0, 2 * groups * sizeof(cl_uint),
                                  host_counts_.data());
-    double s = 0, w = 0;
-    std::uint64_t c = 0;
-    for (std::size_t g = 0; g < groups; ++g) {  // fixed order: deterministic
-      s += host_sums_[g];
-      w += host_sums_[groups + g];
-      c += host_counts_[g];
+    std::uint64_t halves[4] = {0, 0, 0, 0};
+    GroupSums out;
+    for (std::size_t g = 0; g < groups; ++g) {
+      for (int k = 0; k < 4; ++k) halves[k] += host_fixed_[4 * g + k];
+      out.count += host_counts_[2 * g];
+      out.flagged += host_counts_[2 * g + 1];
     }
-    *sum = s;
-    *weight = w;
-    *count = c;
+    const auto value = [](std::uint64_t high, std::uint64_t low) {
+      high += low >> 32;
+      low &= 0xffffffffu;
+      return std::ldexp(std::ldexp(static_cast<double>(high), 32) + static_cast<double>(low),
+                        -kFixBits);
+    };
+    out.sum = value(halves[0], halves[1]);
+    out.weight = value(halves[2], halves[3]);
+    return out;
   }
 
   int wg_;
   std::shared_ptr<Runtime> rt_;
   cl::Kernel pair_kernel_, self_kernel_, grid_kernel_, point_mean_kernel_;
   std::string device_name_;
-  cl::Buffer points_, covariances_, first_, second_, partial_sums_, partial_counts_;
-  cl::Buffer scans_, cell_keys_, point_cell_, partial_self_, partial_weights_;
+  cl::Buffer points_, covariances_, first_, second_, partial_fixed_, partial_counts_;
+  cl::Buffer scans_, cell_keys_, point_cell_, partial_self_, partial_self_counts_;
   cl::Buffer rows_, x0_;
   std::size_t rows_capacity_ = 0, x0_capacity_ = 0;
   std::size_t scans_capacity_ = 0, cell_keys_capacity_ = 0, point_cell_capacity_ = 0,
-              partial_self_capacity_ = 0, partial_weights_capacity_ = 0;
+              partial_self_capacity_ = 0, partial_self_counts_capacity_ = 0;
   CellGrid grid_;
   std::size_t points_capacity_ = 0, covariances_capacity_ = 0, first_capacity_ = 0,
-              second_capacity_ = 0, partial_sums_capacity_ = 0, partial_counts_capacity_ = 0;
+              second_capacity_ = 0, partial_fixed_capacity_ = 0, partial_counts_capacity_ = 0;
   const PairList* uploaded_list_ = nullptr;
   std::uint64_t uploaded_version_ = 0;
-  std::vector<double> host_sums_;
+  std::vector<cl_ulong> host_fixed_;
   std::vector<cl_uint> host_counts_;
 };
 

@@ -71,9 +71,9 @@ class CostFunction {
   // no point has moved more than skin / 2 since, which keeps the cost exact. 0 searches at every
   // evaluation.
   void set_skin(double skin) { skin_ = skin; }
-  // The default skin for a search: half the radius for the host's pair list; none for the device
-  // grid, where keeping the grid saves the host's build (1.4x on sparse logs) but hardly anything
-  // on calibrate's dense clouds, and moves results by reordering sums (bench/RESULTS.md).
+  // The default skin for a search: half the radius for the host's pair list, a tenth of it for the
+  // device grid (keeping the grid saves the host's build: 1.4-1.6x on a sparse log, little on
+  // calibrate's dense clouds; the device's sums are exact, so the bits are those of no skin).
   // Resolves the radius at `reference` first.
   double search_skin(const Calibration& reference);
   std::size_t neighbour_searches() const { return neighbour_searches_; }
