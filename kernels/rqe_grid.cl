@@ -220,10 +220,11 @@ __kernel __attribute__((reqd_work_group_size(WG, 1, 1))) void grid_sum(
     count = lane_count(acc.count);
     weight = point_weight(&acc, count, taper);
     if (min_gap == 0) {
+      const uint n = stride;
       self = to_fixed(isotropic ? 1
-                                : gaussian_of_s(0, 0, 0, 2 * cov[i] + s2, 2 * cov[stride + i],
-                                                2 * cov[2 * stride + i], 2 * cov[3 * stride + i] + s2,
-                                                2 * cov[4 * stride + i], 2 * cov[5 * stride + i] + s2,
+                                : gaussian_of_s(0, 0, 0, 2 * cov[i] + s2, 2 * cov[n + i],
+                                                2 * cov[2 * n + i], 2 * cov[3 * n + i] + s2,
+                                                2 * cov[4 * n + i], 2 * cov[5 * n + i] + s2,
                                                 s2 * s2 * s2));
     }
   }
