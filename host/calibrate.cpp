@@ -112,7 +112,7 @@ struct Search {
       best_evaluation = e;
     }
     if (options->progress) {
-      options->progress({report->evaluations, round, c, e.cost, best_cost});
+      options->progress({0, report->evaluations, round, c, e.cost, best_cost});
     }
     return e.cost;
   }
@@ -235,6 +235,8 @@ CalibrationReport calibrate(CostFunction& cost, const CalibrateOptions& options)
   report.final_evaluation = search.best_evaluation;
   report.converged = report.termination == "xtol reached" || report.termination == "ftol reached" ||
                      report.termination == "success" || report.termination == "roundoff limited";
+  report.radius = cost.radius();
+  report.neighbour_searches = cost.neighbour_searches();
   report.seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
   return report;
 }
@@ -264,12 +266,20 @@ CalibrationReport calibrate_coarse_to_fine(
     o.radius = stages[s].radius;
     const LidarLog thinned = stages[s].stride > 1 ? log.thinned(stages[s].stride) : LidarLog{};
     CostFunction cost(stages[s].stride > 1 ? thinned : log, trajectory, o, make_backend());
-    cost.set_skin(cost.search_skin(stage_options.initial));
+    cost.resolve_radius(options.initial);
+    cost.set_skin(stages[s].skin >= 0 ? stages[s].skin : cost.search_skin(options.initial));
     CalibrateOptions this_stage = stage_options;
     if (stages[s].xtol > 0) this_stage.xtol = stages[s].xtol;
     auto free = this_stage.free;
     for (int p = 0; p < kNumParams; ++p) free[p] = free[p] && !stages[s].hold[p];
     if (std::count(free.begin(), free.end(), true) > 0) this_stage.free = free;
+    if (options.progress) {
+      this_stage.progress = [&options, s](const CalibrationProgress& p) {
+        CalibrationProgress staged = p;
+        staged.stage = static_cast<int>(s);
+        options.progress(staged);
+      };
+    }
     const CalibrationReport r = calibrate(cost, this_stage);
     total.add_effort(r);
     if (s + 1 == stages.size()) {
@@ -281,6 +291,8 @@ CalibrationReport calibrate_coarse_to_fine(
       total.final_evaluation = r.final_evaluation;
       total.termination = r.termination;
       total.converged = r.converged;
+      total.radius = r.radius;
+      total.neighbour_searches = cost.neighbour_searches();
     }
     stage_options.initial = r.result;
   }

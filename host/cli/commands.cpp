@@ -396,32 +396,23 @@ void add_calibrate_command(CLI::App& app) {
     const Trajectory trajectory = flags->load_poses();
     std::size_t thin_used = 1;
     const LidarLog log = flags->load_lidar(&thin_used);
-    // The coarse stages only move the start of the final search.
-    CalibrationReport coarse;
-    CalibrateOptions final_options = options;
-    if (!stages.empty()) {
-      coarse = calibrate_coarse_to_fine(log, trajectory, cost_options, stages, options,
-                                        [&] { return flags->make(); });
-      final_options.initial = coarse.result;
-      final_options.box_centre = options.initial;
-    }
-    CostFunction cost(log, trajectory, cost_options, flags->make());
-    const double radius = cost.resolve_radius(options.initial);
-    cost.set_skin(a->skin >= 0 ? a->skin : cost.search_skin(options.initial));
     if (!a->quiet) {
       options.progress = [](const CalibrationProgress& p) {
         if (p.evaluation % 20 == 0) {
-          std::fprintf(stderr, "  evaluation %4d  round %d  cost %.10g  best %.10g\n", p.evaluation,
-                       p.round, p.cost, p.best_cost);
+          std::fprintf(stderr, "  stage %d  evaluation %4d  round %d  cost %.10g  best %.10g\n",
+                       p.stage, p.evaluation, p.round, p.cost, p.best_cost);
         }
       };
     }
-    CalibrationReport r = calibrate(cost, final_options);
-    if (!stages.empty()) {  // report the whole schedule from the user's initial guess
-      r.initial = options.initial;
-      r.initial_cost = cost.evaluate(options.initial).cost;
-      r.add_effort(coarse);
-    }
+    // The coarse stages only move the start of the last one, the search with the user's kernel.
+    std::vector<KernelStage> all_stages = stages;
+    KernelStage last{cost_options.sigma, cost_options.radius};
+    last.skin = a->skin;
+    all_stages.push_back(last);
+    const CalibrationReport r = calibrate_coarse_to_fine(log, trajectory, cost_options, all_stages,
+                                                         options, [&] { return flags->make(); });
+    const double radius = r.radius;
+    const std::unique_ptr<CostBackend> backend = flags->make();
     json schedule = json::array();
     for (const KernelStage& stage : stages) {
       schedule.push_back({stage.sigma, stage.radius, stage.stride});
@@ -448,8 +439,8 @@ void add_calibrate_command(CLI::App& app) {
                       {"termination", r.termination},
                       {"converged", r.converged},
                       {"fixed", fixed},
-                      {"backend", cost.backend().name()},
-                      {"device", cost.backend().device()},
+                      {"backend", backend->name()},
+                      {"device", backend->device()},
                       {"points", r.final_evaluation.points},
                       {"pairs", r.final_evaluation.pairs},
                       {"scans_used", r.final_evaluation.scans_used},
@@ -465,7 +456,7 @@ void add_calibrate_command(CLI::App& app) {
                       {"smooth_ranges_deg", flags->smooth_ranges_deg},
                       {"thin", thin_used},
                       {"schedule", schedule},
-                      {"neighbour_searches", cost.neighbour_searches()}};
+                      {"neighbour_searches", r.neighbour_searches}};
     if (!a->out.empty()) write_text_file(a->out, out.dump(2) + "\n");
 
     const Calibration& c = r.result;
@@ -480,7 +471,7 @@ void add_calibrate_command(CLI::App& app) {
         r.BriefReport().c_str(), r.final_evaluation.points,
         static_cast<unsigned long long>(r.final_evaluation.pairs), radius,
         r.final_evaluation.scans_used, r.final_evaluation.scans_dropped,
-        cost.backend().name().c_str(), cost.backend().device().c_str());
+        backend->name().c_str(), backend->device().c_str());
     if (thin_used > 1) {
       std::printf("thinned: 1 return in %zu of each scan (--thin 1 keeps all)\n", thin_used);
     }

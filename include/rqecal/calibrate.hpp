@@ -15,6 +15,7 @@
 namespace rqecal {
 
 struct CalibrationProgress {
+  int stage = 0;  // in a kernel schedule (calibrate_coarse_to_fine); 0 otherwise
   int evaluation = 0;
   int round = 0;
   Calibration current;
@@ -58,6 +59,8 @@ struct CalibrationReport {
   double seconds_in_cost = 0;  // inside cost evaluations
   std::string termination;     // NLopt's reason for the last round's end
   bool converged = false;      // ended on a tolerance rather than a limit or a failure
+  double radius = 0;           // m, the (last) cost's neighbour radius
+  std::size_t neighbour_searches = 0;  // by the (last) cost: grid builds or pair-list searches
 
   std::string BriefReport() const;
   // Adds the effort of another search (evaluations, rounds, times): a schedule's stages.
@@ -77,6 +80,7 @@ struct KernelStage {
   // Parameters the stage keeps where it starts (when others stay free); the default coarse stages
   // hold z, which wide kernels let drift along a z-pitch valley (docs/cost.md).
   std::array<bool, kNumParams> hold{};
+  double skin = -1;  // m, the stage's neighbour skin; < 0: CostFunction::search_skin
 };
 
 // The default coarse stages in front of a search with kernel sigma and radius (0: derived):
@@ -86,8 +90,10 @@ std::vector<KernelStage> default_coarse_stages(double sigma, double radius);
 
 // A search per stage, each from the previous stage's result and inside the box around
 // options.initial (so a coarse stage cannot walk the later ones away); `cost_options` gives
-// everything but sigma and radius. The report's costs are those of the last stage (its initial_cost
-// is the last stage's cost at options.initial); evaluations and times add up over the stages.
+// everything but sigma and radius (a radius of 0 is derived at options.initial). The report's
+// costs, radius and searches are those of the last stage (its initial_cost is the last stage's
+// cost at options.initial); evaluations and times add up over the stages. options.progress hears
+// every stage's evaluations, with the stage's index.
 CalibrationReport calibrate_coarse_to_fine(
     const LidarLog& log, const Trajectory& trajectory, const CostOptions& cost_options,
     const std::vector<KernelStage>& stages, const CalibrateOptions& options,
