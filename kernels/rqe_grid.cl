@@ -250,11 +250,8 @@ __kernel __attribute__((reqd_work_group_size(WG, 1, 1))) void grid_point_mean(
     Lanes acc = {0, 0, 0, 0};
     visit_partners(&pts, &grid, i, point_cell[i], 0, &acc);
     count = lane_count(acc.count);
-    const ulong weight = point_weight(&acc, count, taper);
-    if (count > 0 && weight > 0) {
-      mean = to_fixed((REAL)lane_sum(acc.sum, acc.steps) / (REAL)weight);
-      used = 1UL << FIX_BITS;
-    }
+    point_mean(lane_sum(acc.sum, acc.steps), point_weight(&acc, count, taper), count, &mean,
+               &used);
   }
   reduce_group(halves, counts, mean, used, count, count >= MAX_PARTNERS, partial_fixed,
                partial_counts);

@@ -118,6 +118,18 @@ inline void reduce_group(__local ulong* halves, __local uint* counts, const ulon
   }
 }
 
+// A point's mean from its exact sums (weighted Gaussians, weights) and partner count: *mean is its
+// mean in FIX_BITS units, *used 1 in those units when it has a partner with weight, else both 0.
+inline void point_mean(const ulong sum, const ulong weight, const uint count, ulong* mean,
+                       ulong* used) {
+  *mean = 0;
+  *used = 0;
+  if (count > 0 && weight > 0) {
+    *mean = to_fixed((REAL)sum / (REAL)weight);
+    *used = 1UL << FIX_BITS;
+  }
+}
+
 // The tapered cutoff's weight, (1 - d^2 / r^2)^2: 1 at d = 0, and it and its slope reach 0 at r,
 // so pairs enter and leave the sum smoothly (a hard cutoff makes the cost a staircase).
 inline REAL taper_weight(const REAL d2, const REAL inv_r2) {
@@ -171,4 +183,58 @@ __kernel __attribute__((reqd_work_group_size(WG, 1, 1))) void self_sum(
     }
   }
   reduce_group(halves, counts, sum, 0, count, 0, partial_fixed, partial_counts);
+}
+
+#ifdef cl_khr_int64_base_atomics
+#pragma OPENCL EXTENSION cl_khr_int64_base_atomics : enable
+// The per-point mean over a pair list, first pass: each counted pair adds its terms to both ends'
+// sums (point_sums: weighted Gaussians and weights, two per point; point_counts: partners) with
+// integer atomics, whose order cannot change an exact sum. The host zeroes both first.
+__kernel __attribute__((reqd_work_group_size(WG, 1, 1))) void pair_point_sums(
+    __global const REAL* p, __global const REAL* cov, __global const uint* scan,
+    __global const uint* first, __global const uint* second, const uint n_pairs, const REAL r2,
+    const REAL s2, const uint min_gap, const int taper, __global ulong* point_sums,
+    __global uint* point_counts) {
+  const uint base = get_group_id(0) * (WG * ITEMS) + get_local_id(0);
+  const REAL inv_r2 = 1 / r2;
+  for (uint k = 0; k < ITEMS; ++k) {
+    const uint n = base + k * WG;
+    if (n < n_pairs) {
+      const uint i = first[n], j = second[n];
+      const REAL dx = p[3 * i] - p[3 * j];
+      const REAL dy = p[3 * i + 1] - p[3 * j + 1];
+      const REAL dz = p[3 * i + 2] - p[3 * j + 2];
+      const REAL d2 = dx * dx + dy * dy + dz * dz;
+      if (d2 <= r2 && scan_gap(scan[i], scan[j]) >= min_gap) {
+        const REAL w = taper ? taper_weight(d2, inv_r2) : 1;
+        const ulong g = to_fixed(w * gaussian(dx, dy, dz, cov + 6 * i, cov + 6 * j, s2));
+        const ulong fw = to_fixed(w);
+        atom_add(&point_sums[2 * i], g);
+        atom_add(&point_sums[2 * i + 1], fw);
+        atom_add(&point_sums[2 * j], g);
+        atom_add(&point_sums[2 * j + 1], fw);
+        atomic_inc(&point_counts[i]);
+        atomic_inc(&point_counts[j]);
+      }
+    }
+  }
+}
+#endif
+
+// Second pass: the points' means, reduced as grid_point_mean's.
+__kernel __attribute__((reqd_work_group_size(WG, 1, 1))) void point_means(
+    __global const ulong* point_sums, __global const uint* point_counts, const uint n_points,
+    const int taper, __global ulong* partial_fixed, __global uint* partial_counts) {
+  __local ulong halves[4 * WG];
+  __local uint counts[2 * WG];
+  const uint i = get_global_id(0);
+  ulong mean = 0, used = 0;
+  uint count = 0;
+  if (i < n_points) {
+    count = point_counts[i];
+    point_mean(point_sums[2 * i], taper ? point_sums[2 * i + 1] : (ulong)count << FIX_BITS, count,
+               &mean, &used);
+  }
+  reduce_group(halves, counts, mean, used, count, count >= MAX_PARTNERS, partial_fixed,
+               partial_counts);
 }

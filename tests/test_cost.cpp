@@ -494,13 +494,35 @@ TEST(OpenCl, SumsAreTheSameBitsInAnyOrder) {
       EXPECT_FALSE(reused.searched);
       same_bits(reused, make_opencl_backend()->grid_sum(moved, params));
 
-      if (params.per_point) continue;  // the pair list has no per-point mean
       PairList pairs, reversed;
       radius_pairs(cloud.p_G, params.radius, &pairs);
       reversed.first.assign(pairs.first.rbegin(), pairs.first.rend());
       reversed.second.assign(pairs.second.rbegin(), pairs.second.rend());
       same_bits(make_opencl_backend()->sum(cloud, pairs, params),
                 make_opencl_backend()->sum(cloud, reversed, params));
+    }
+  }
+}
+
+// The per-point mean over a pair list (both ends' sums by atomics) against the CPU reference and
+// the device grid, with and without point covariances, with and without the taper.
+TEST(OpenCl, PairListPointMeanMatchesTheCpuAndTheGrid) {
+  for (const bool with_covariance : {false, true}) {
+    const WorldCloud cloud = random_cloud(2500, with_covariance, 41);
+    PairList pairs;
+    radius_pairs(cloud.p_G, 0.09, &pairs);
+    for (const bool taper : {false, true}) {
+      SCOPED_TRACE(testing::Message() << "covariance " << with_covariance << " taper " << taper);
+      const KernelParams params{0.07, 0.025, 3, taper, true};
+      const KernelSums got = make_opencl_backend()->sum(cloud, pairs, params);
+      const KernelSums want = make_cpu_backend()->sum(cloud, pairs, params);
+      const KernelSums grid = make_opencl_backend()->grid_sum(cloud, params);
+      ASSERT_GT(want.pairs, 1000u);
+      EXPECT_EQ(got.pairs, want.pairs);
+      EXPECT_EQ(grid.pairs, want.pairs);
+      EXPECT_NEAR(got.pair_sum, want.pair_sum, 1e-11 * want.pair_sum);
+      EXPECT_NEAR(grid.pair_sum, want.pair_sum, 1e-11 * want.pair_sum);
+      EXPECT_EQ(got.weight_sum, want.weight_sum);  // the points with a partner
     }
   }
 }

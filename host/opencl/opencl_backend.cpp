@@ -302,6 +302,12 @@ class OpenClBackend final : public CostBackend {
       self_kernel_ = cl::Kernel(rt_->program, "self_sum");
       grid_kernel_ = cl::Kernel(rt_->program, "grid_sum");
       point_mean_kernel_ = cl::Kernel(rt_->program, "grid_point_mean");
+      point_means_kernel_ = cl::Kernel(rt_->program, "point_means");
+      // The pair list's per-point mean adds to both ends of a pair with 64-bit atomics.
+      if (rt_->device.getInfo<CL_DEVICE_EXTENSIONS>().find("cl_khr_int64_base_atomics") !=
+          std::string::npos) {
+        pair_point_kernel_ = cl::Kernel(rt_->program, "pair_point_sums");
+      }
       device_name_ = rt_->device.getInfo<CL_DEVICE_NAME>();
     } catch (const cl::Error& e) {
       fail(e);
@@ -368,19 +374,18 @@ class OpenClBackend final : public CostBackend {
       }
       run(k, groups);
       const GroupSums pairs = read_partials(partial_fixed_, partial_counts_, groups);
-      if (pairs.flagged > 0) {
-        throw Error("OpenCL: " + std::to_string(pairs.flagged) + " point(s) have " +
-                    std::to_string(kMaxPartners) +
-                    " or more partners within the radius, more than the exact sums allow; use a "
-                    "smaller radius or thin the log (--thin)");
+      if (params.per_point) {
+        const bool searched = sums.searched;
+        sums = point_mean_sums(pairs, params);
+        sums.searched = searched;
+        return sums;
       }
+      check_partners(pairs);
       const double peak = isotropic_peak(params.sigma);
       sums.pair_sum = peak * pairs.sum;
       sums.weight_sum = pairs.weight;
       sums.pairs = pairs.count;
-      if (params.per_point) {
-        sums.pairs /= 2;  // each pair was met from both ends
-      } else if (params.min_scan_gap == 0) {
+      if (params.min_scan_gap == 0) {
         sums.self_sum = peak * read_partials(partial_self_, partial_self_counts_, groups).sum;
       }
     } catch (const cl::Error& e) {
@@ -397,8 +402,10 @@ class OpenClBackend final : public CostBackend {
       throw Error("OpenCL: too many points or pairs for one evaluation");
     }
     cloud.check_consistent();
-    if (params.per_point) {
-      throw Error("OpenCL: the per-point mean needs the device grid, not a pair list");
+    if (params.per_point && pair_point_kernel_() == nullptr) {
+      throw Error("OpenCL: the per-point mean over a pair list needs 64-bit atomics "
+                  "(cl_khr_int64_base_atomics), which " + device_name_ +
+                  " lacks; use the device grid (--neighbours grid)");
     }
     KernelSums sums;
     if (cloud.size() == 0) return sums;
@@ -407,6 +414,7 @@ class OpenClBackend final : public CostBackend {
       upload(cloud, candidates);
       const auto n_pairs = static_cast<cl_uint>(candidates.size());
       const auto n_points = static_cast<cl_uint>(cloud.size());
+      if (params.per_point) return point_mean_sum(cloud, n_pairs, params);
       if (n_pairs > 0) {
         const std::size_t groups = group_count(n_pairs);
         ensure_partials(groups);
@@ -432,6 +440,11 @@ class OpenClBackend final : public CostBackend {
   }
 
  private:
+  struct GroupSums {
+    double sum = 0, weight = 0;  // in the kernels' unit
+    std::uint64_t count = 0, flagged = 0;
+  };
+
   std::size_t group_count(std::size_t items) const {
     const std::size_t per_group = static_cast<std::size_t>(wg_) * kItemsPerWorkItem;
     return (items + per_group - 1) / per_group;
@@ -470,6 +483,48 @@ class OpenClBackend final : public CostBackend {
     }
   }
 
+  // The per-point mean over the uploaded pair list: both ends' sums by atomics, then the means.
+  KernelSums point_mean_sum(const WorldCloud& cloud, cl_uint n_pairs, const KernelParams& params) {
+    const auto n_points = static_cast<cl_uint>(cloud.size());
+    reserve(&point_sums_, &point_sums_capacity_, 2 * cloud.size() * sizeof(cl_ulong),
+            CL_MEM_READ_WRITE);
+    reserve(&point_counts_, &point_counts_capacity_, cloud.size() * sizeof(cl_uint),
+            CL_MEM_READ_WRITE);
+    rt_->queue.enqueueFillBuffer(point_sums_, cl_ulong{0}, 0, 2 * cloud.size() * sizeof(cl_ulong));
+    rt_->queue.enqueueFillBuffer(point_counts_, cl_uint{0}, 0, cloud.size() * sizeof(cl_uint));
+    if (n_pairs > 0) {
+      set_args(pair_point_kernel_, points_, covariances_, scans_, first_, second_, n_pairs,
+               params.radius * params.radius, 2 * params.sigma * params.sigma,
+               static_cast<cl_uint>(params.min_scan_gap), static_cast<cl_int>(params.taper),
+               point_sums_, point_counts_);
+      run(pair_point_kernel_, group_count(n_pairs));
+    }
+    const std::size_t groups = (cloud.size() + wg_ - 1) / wg_;
+    ensure_partials(groups);
+    set_args(point_means_kernel_, point_sums_, point_counts_, n_points,
+             static_cast<cl_int>(params.taper), partial_fixed_, partial_counts_);
+    run(point_means_kernel_, groups);
+    return point_mean_sums(read_partials(partial_fixed_, partial_counts_, groups), params);
+  }
+
+  // KernelSums of the per-point mean from its reduced partials (grid or pair list).
+  static KernelSums point_mean_sums(const GroupSums& means, const KernelParams& params) {
+    check_partners(means);
+    KernelSums sums;
+    sums.pair_sum = isotropic_peak(params.sigma) * means.sum;
+    sums.weight_sum = means.weight;
+    sums.pairs = means.count / 2;  // each pair was met from both ends
+    return sums;
+  }
+
+  static void check_partners(const GroupSums& sums) {
+    if (sums.flagged == 0) return;
+    throw Error("OpenCL: " + std::to_string(sums.flagged) + " point(s) have " +
+                std::to_string(kMaxPartners) +
+                " or more partners within the radius, more than the exact sums allow; use a "
+                "smaller radius or thin the log (--thin)");
+  }
+
   // Room for `groups` groups' partials: four exact halves and two counts each (reduce_group).
   void ensure_partials(std::size_t groups) {
     reserve(&partial_fixed_, &partial_fixed_capacity_, 4 * groups * sizeof(cl_ulong),
@@ -488,11 +543,6 @@ class OpenClBackend final : public CostBackend {
     rt_->queue.enqueueNDRangeKernel(kernel, cl::NullRange, cl::NDRange(groups * wg_),
                                     cl::NDRange(wg_));
   }
-
-  struct GroupSums {
-    double sum = 0, weight = 0;  // in the kernels' unit
-    std::uint64_t count = 0, flagged = 0;
-  };
 
   // The groups' exact partials added as 32-bit halves (no total can overflow: a work-item's sum
   // is below 2^63 and there are fewer than 2^31 of them), then carried into one representation,
@@ -524,7 +574,10 @@ class OpenClBackend final : public CostBackend {
 
   int wg_;
   std::shared_ptr<Runtime> rt_;
-  cl::Kernel pair_kernel_, self_kernel_, grid_kernel_, point_mean_kernel_;
+  cl::Kernel pair_kernel_, self_kernel_, grid_kernel_, point_mean_kernel_, point_means_kernel_;
+  cl::Kernel pair_point_kernel_;  // none without 64-bit atomics
+  cl::Buffer point_sums_, point_counts_;
+  std::size_t point_sums_capacity_ = 0, point_counts_capacity_ = 0;
   std::string device_name_;
   cl::Buffer points_, covariances_, first_, second_, partial_fixed_, partial_counts_;
   cl::Buffer scans_, cell_keys_, point_cell_, partial_self_, partial_self_counts_;
