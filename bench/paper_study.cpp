@@ -148,9 +148,7 @@ int main(int argc, char** argv) {
       sim.range_noise = range_noise;
       const SimLog log = simulate(sim);
       const LidarLog raw = log.lidar_log();
-      const LidarLog smoothed =
-          smooth_ranges_deg > 0 ? raw.smoothed_ranges(deg2rad(smooth_ranges_deg), 0.15) : raw;
-      const LidarLog scans = thin > 1 ? smoothed.thinned(thin) : smoothed;
+      const LidarLog scans = raw.prepared(deg2rad(smooth_ranges_deg), thin);
       const Trajectory poses =
           smooth > 0 ? smooth_trajectory(log.trajectory(), smooth) : log.trajectory();
       CostOptions cost_options;

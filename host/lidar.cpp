@@ -74,6 +74,12 @@ LidarLog LidarLog::smoothed_ranges(double half_angle, double max_jump) const {
   return out;
 }
 
+LidarLog LidarLog::prepared(double half_angle, std::size_t stride) const {
+  if (half_angle <= 0) return stride > 1 ? thinned(stride) : *this;
+  const LidarLog smoothed = smoothed_ranges(half_angle, kSameSurfaceJump);
+  return stride > 1 ? smoothed.thinned(stride) : smoothed;
+}
+
 LidarLog LidarLog::thinned(std::size_t stride) const {
   if (stride == 0) throw Error("thinning stride must be at least 1");
   LidarLog out;

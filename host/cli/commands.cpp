@@ -202,14 +202,12 @@ struct CostFlags {
     if (smooth_ranges_deg < 0) throw Error("--smooth-ranges-deg must not be negative");
     const std::size_t fixed_stride = thin_stride_flag();
     const LidarLog log = load_scans(scans);
-    const LidarLog smoothed =
-        smooth_ranges_deg > 0 ? log.smoothed_ranges(deg2rad(smooth_ranges_deg), kSameSurface) : log;
     const std::size_t stride =
-        fixed_stride > 0 ? fixed_stride
-                         : std::max<std::size_t>(
-                               1, (smoothed.num_points() + kAutoThinPoints - 1) / kAutoThinPoints);
+        fixed_stride > 0
+            ? fixed_stride
+            : std::max<std::size_t>(1, (log.num_points() + kAutoThinPoints - 1) / kAutoThinPoints);
     if (stride_used) *stride_used = stride;
-    return stride > 1 ? smoothed.thinned(stride) : smoothed;
+    return log.prepared(deg2rad(smooth_ranges_deg), stride);
   }
   static constexpr std::size_t kAutoThinPoints = 300000;
 
@@ -222,7 +220,6 @@ struct CostFlags {
     }
     return static_cast<std::size_t>(k);
   }
-  static constexpr double kSameSurface = 0.15;  // m, largest range step within one surface
 
   Trajectory load_poses() const {
     Trajectory trajectory = load_tum_poses(poses);

@@ -39,6 +39,11 @@ struct LidarLog {
   // within `half_angle` (rad) whose ranges differ from its own by at most `max_jump` (m: the same
   // surface). Directions are kept. Returns must be in angle order within a scan.
   LidarLog smoothed_ranges(double half_angle, double max_jump) const;
+  // The scans as calibrate's cost sees them: ranges smoothed over +-half_angle (rad, 0: off) on
+  // the same surface (range steps up to kSameSurfaceJump), then every stride-th return kept.
+  LidarLog prepared(double half_angle, std::size_t stride) const;
 };
+
+constexpr double kSameSurfaceJump = 0.15;  // m, the largest range step within one surface
 
 }  // namespace rqecal
