@@ -190,25 +190,30 @@ double brute_point_mean(const WorldCloud& cloud, double r, double sigma, std::ui
   return total;
 }
 
+// The per-point mean on the CPU, on the device grid and over the device's pair list (both ends'
+// sums by atomics), with and without point covariances and the taper.
 TEST(Cost, PointMeanMatchesBruteForce) {
-  WorldCloud cloud = random_cloud(600, true, 8);
-  for (auto& p : cloud.p_G) p = 0.6 * p;  // dense enough that most points have partners
-  for (const bool taper : {false, true}) {
-    std::size_t used = 0;
-    const double want = brute_point_mean(cloud, 0.1, 0.03, 3, taper, &used);
-    ASSERT_GT(used, 300u);
-    const KernelParams params{0.1, 0.03, 3, taper, true};
-    PairList pairs;
-    radius_pairs(cloud.p_G, 0.1, &pairs);
-    const KernelSums cpu = make_cpu_backend()->sum(cloud, pairs, params);
-    EXPECT_NEAR(cpu.pair_sum, want, 1e-11 * want);
-    EXPECT_EQ(cpu.weight_sum, static_cast<double>(used));
-    auto opencl = make_opencl_backend();
-    const KernelSums grid = opencl->grid_sum(cloud, params);
-    EXPECT_NEAR(grid.pair_sum, want, 1e-11 * want);
-    EXPECT_EQ(grid.weight_sum, static_cast<double>(used));
-    EXPECT_EQ(grid.pairs, cpu.pairs);
-    EXPECT_THROW(opencl->sum(cloud, pairs, params), Error);  // needs the device grid
+  for (const bool with_covariance : {false, true}) {
+    WorldCloud cloud = random_cloud(600, with_covariance, 8);
+    for (auto& p : cloud.p_G) p = 0.6 * p;  // dense enough that most points have partners
+    for (const bool taper : {false, true}) {
+      SCOPED_TRACE(testing::Message() << "covariance " << with_covariance << " taper " << taper);
+      std::size_t used = 0;
+      const double want = brute_point_mean(cloud, 0.1, 0.03, 3, taper, &used);
+      ASSERT_GT(used, 300u);
+      const KernelParams params{0.1, 0.03, 3, taper, true};
+      PairList pairs;
+      radius_pairs(cloud.p_G, 0.1, &pairs);
+      const KernelSums cpu = make_cpu_backend()->sum(cloud, pairs, params);
+      auto opencl = make_opencl_backend();
+      const KernelSums grid = opencl->grid_sum(cloud, params);
+      const KernelSums list = opencl->sum(cloud, pairs, params);
+      for (const KernelSums& got : {cpu, grid, list}) {
+        EXPECT_NEAR(got.pair_sum, want, 1e-11 * want);
+        EXPECT_EQ(got.weight_sum, static_cast<double>(used));
+        EXPECT_EQ(got.pairs, cpu.pairs);
+      }
+    }
   }
   EXPECT_EQ(cost_kind_from_name("point-mean"), CostKind::kPointMean);
 }
@@ -500,29 +505,6 @@ TEST(OpenCl, SumsAreTheSameBitsInAnyOrder) {
       reversed.second.assign(pairs.second.rbegin(), pairs.second.rend());
       same_bits(make_opencl_backend()->sum(cloud, pairs, params),
                 make_opencl_backend()->sum(cloud, reversed, params));
-    }
-  }
-}
-
-// The per-point mean over a pair list (both ends' sums by atomics) against the CPU reference and
-// the device grid, with and without point covariances, with and without the taper.
-TEST(OpenCl, PairListPointMeanMatchesTheCpuAndTheGrid) {
-  for (const bool with_covariance : {false, true}) {
-    const WorldCloud cloud = random_cloud(2500, with_covariance, 41);
-    PairList pairs;
-    radius_pairs(cloud.p_G, 0.09, &pairs);
-    for (const bool taper : {false, true}) {
-      SCOPED_TRACE(testing::Message() << "covariance " << with_covariance << " taper " << taper);
-      const KernelParams params{0.07, 0.025, 3, taper, true};
-      const KernelSums got = make_opencl_backend()->sum(cloud, pairs, params);
-      const KernelSums want = make_cpu_backend()->sum(cloud, pairs, params);
-      const KernelSums grid = make_opencl_backend()->grid_sum(cloud, params);
-      ASSERT_GT(want.pairs, 1000u);
-      EXPECT_EQ(got.pairs, want.pairs);
-      EXPECT_EQ(grid.pairs, want.pairs);
-      EXPECT_NEAR(got.pair_sum, want.pair_sum, 1e-11 * want.pair_sum);
-      EXPECT_NEAR(grid.pair_sum, want.pair_sum, 1e-11 * want.pair_sum);
-      EXPECT_EQ(got.weight_sum, want.weight_sum);  // the points with a partner
     }
   }
 }
