@@ -67,11 +67,12 @@ inline REAL gaussian(REAL dx, REAL dy, REAL dz, __global const REAL* A, __global
 
 // Exact sums. Every term (a Gaussian in peak units, a taper weight: both in [0, 1]) is rounded
 // once to a multiple of 2^-FIX_BITS and added as an integer, so no sum depends on the order of
-// its terms; the host adds the groups' integers in 128 bits. A point's sum stays below 2^63 while
-// it has fewer than MAX_PARTNERS partners; the kernels flag a point with more.
+// its terms; the host adds the work-groups' integers. A point's sum stays below 2^59 while it has
+// fewer than MAX_PARTNERS partners, so a work-item's sum of VW points stays below 2^63; the
+// kernels flag a point with more.
 #define FIX_BITS 40
 #define FIX_ONE 1099511627776.0
-#define MAX_PARTNERS (1u << 22)
+#define MAX_PARTNERS (1u << 19)
 #define ULONGV XCAT(ulong, VW)
 
 // Adding 2^52 rounds v 2^40 (in [0, 2^41)) to an integer in the low mantissa bits, so the bits

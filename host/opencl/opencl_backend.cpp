@@ -27,7 +27,7 @@ constexpr int kVectorWidth = 8;
 // The kernels' sums are integers in units of 2^-kFixBits of the isotropic peak (FIX_BITS in
 // rqe_sum.cl); a point may have fewer than kMaxPartners partners (MAX_PARTNERS).
 constexpr int kFixBits = 40;
-constexpr std::uint64_t kMaxPartners = 1u << 22;
+constexpr std::uint64_t kMaxPartners = 1u << 19;
 
 const char* cl_error_name(cl_int code) {
   switch (code) {
@@ -174,6 +174,9 @@ struct CellGrid {
   std::vector<cl_uint> point_cell;
   std::vector<cl_uint2> rows;  // cell c, row k = 3 (dz + 1) + (dy + 1): points [x, y)
   std::vector<double> x0;  // with a skin: the build positions' x in cell order (p's x block else)
+  // Runs of up to kVectorWidth points (first, count) in one line of cells (fixed y, z), their
+  // cells at most one apart in x: one work-item each in the group kernels (rqe_grid.cl).
+  std::vector<cl_uint2> groups;
   Eigen::Vector3d lo;
   double h = 0;
   bool isotropic = true;  // every covariance is zero: the kernel needs no cov buffer
@@ -231,6 +234,7 @@ struct CellGrid {
     }
     cell_start.push_back(static_cast<cl_uint>(order.size()));
     build_rows();
+    build_groups();
   }
 
   // The points' current coordinates and covariances in the cell order of the last build.
@@ -261,6 +265,21 @@ struct CellGrid {
     std::sort(middle, v.end());
     first.join();
     std::inplace_merge(v.begin(), middle, v.end());
+  }
+
+  void build_groups() {
+    groups.clear();
+    const std::uint64_t line_mask = ~((1ULL << kKeyBits) - 1);  // the key without x
+    std::uint64_t group_key = 0;
+    for (std::size_t n = 0; n < order.size(); ++n) {
+      const std::uint64_t key = cell_keys[point_cell[n]];
+      if (groups.empty() || groups.back().s[1] == kVectorWidth ||
+          (key & line_mask) != (group_key & line_mask) || key > group_key + 1) {
+        groups.push_back({{static_cast<cl_uint>(n), 0}});
+        group_key = key;
+      }
+      ++groups.back().s[1];
+    }
   }
 
   // Row (dy, dz) of cell (cx, cy, cz) holds the cells (cx - 1 .. cx + 1, cy + dy, cz + dz): key
@@ -347,25 +366,28 @@ class OpenClBackend final : public CostBackend {
         write(&point_cell_, &point_cell_capacity_, grid_.point_cell.data(),
               grid_.point_cell.size() * sizeof(cl_uint));
         write(&rows_, &rows_capacity_, grid_.rows.data(), grid_.rows.size() * sizeof(cl_uint2));
+        write(&groups_, &groups_capacity_, grid_.groups.data(),
+              grid_.groups.size() * sizeof(cl_uint2));
         if (!grid_.x0.empty()) {
           write(&x0_, &x0_capacity_, grid_.x0.data(), grid_.x0.size() * sizeof(double));
         }
       }
       const cl::Buffer& x0 = grid_.x0.empty() ? points_ : x0_;  // no skin: x0 is p's x block
-      const std::size_t groups = (cloud.size() + wg_ - 1) / wg_;
+      cl::Kernel& k = params.per_point ? point_mean_kernel_ : grid_kernel_;
+      const auto n_groups = static_cast<cl_uint>(grid_.groups.size());
+      const std::size_t groups = (n_groups + wg_ - 1) / wg_;
       ensure_partials(groups);
       reserve(&partial_self_, &partial_self_capacity_, 4 * groups * sizeof(cl_ulong),
               CL_MEM_WRITE_ONLY);
       reserve(&partial_self_counts_, &partial_self_counts_capacity_, 2 * groups * sizeof(cl_uint),
               CL_MEM_WRITE_ONLY);
-      cl::Kernel& k = params.per_point ? point_mean_kernel_ : grid_kernel_;
       const auto bind = [&](const auto&... outputs) {
         set_args(k, points_, covariances_, scans_, cell_keys_, rows_, point_cell_, x0, n_points,
                  static_cast<cl_uint>(grid_.stride), grid_.lo.y(), grid_.lo.z(), grid_.h,
                  0.5 * grid_.built_skin, params.radius * params.radius,
                  2 * params.sigma * params.sigma, static_cast<cl_uint>(params.min_scan_gap),
                  static_cast<cl_int>(grid_.isotropic), static_cast<cl_int>(params.taper),
-                 outputs...);
+                 groups_, n_groups, outputs...);
       };
       if (params.per_point) {
         bind(partial_fixed_, partial_counts_);
@@ -576,6 +598,8 @@ class OpenClBackend final : public CostBackend {
   std::shared_ptr<Runtime> rt_;
   cl::Kernel pair_kernel_, self_kernel_, grid_kernel_, point_mean_kernel_, point_means_kernel_;
   cl::Kernel pair_point_kernel_;  // none without 64-bit atomics
+  cl::Buffer groups_;
+  std::size_t groups_capacity_ = 0;
   cl::Buffer point_sums_, point_counts_;
   std::size_t point_sums_capacity_ = 0, point_counts_capacity_ = 0;
   std::string device_name_;
