@@ -267,7 +267,11 @@ CalibrationReport calibrate_coarse_to_fine(
     const LidarLog thinned = stages[s].stride > 1 ? log.thinned(stages[s].stride) : LidarLog{};
     CostFunction cost(stages[s].stride > 1 ? thinned : log, trajectory, o, make_backend());
     cost.resolve_radius(options.initial);
-    cost.set_skin(stages[s].skin >= 0 ? stages[s].skin : cost.search_skin(options.initial));
+    if (stages[s].skin >= 0) {
+      cost.set_skin(stages[s].skin);
+    } else {
+      cost.set_default_skin(options.initial);
+    }
     CalibrateOptions this_stage = stage_options;
     if (stages[s].xtol > 0) this_stage.xtol = stages[s].xtol;
     auto free = this_stage.free;

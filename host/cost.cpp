@@ -99,9 +99,11 @@ double CostFunction::resolve_radius(const Calibration& reference) {
   return radius_ = options_.radius_stddevs * std::sqrt(2 * s2 + 2 * lambda);
 }
 
-double CostFunction::search_skin(const Calibration& reference) {
+void CostFunction::set_default_skin(const Calibration& reference) {
   const double r = radius_ > 0 ? radius_ : resolve_radius(reference);
-  return options_.device_grid && backend_->has_device_grid() ? 0.1 * r : 0.5 * r;
+  const bool grid = options_.device_grid && backend_->has_device_grid();
+  set_skin(grid ? 0.1 * r : 0.5 * r);
+  skin_if_sparse_ = grid;
 }
 
 KernelSums CostFunction::list_sum() {
@@ -132,6 +134,10 @@ CostEvaluation CostFunction::evaluate(const Calibration& calib) {
   if (options_.device_grid && backend_->has_device_grid()) {
     sums = backend_->grid_sum(cloud_, kernel_params());
     neighbour_searches_ += sums.searched;
+    if (skin_if_sparse_) {
+      skin_if_sparse_ = false;
+      if (sums.pairs >= kSparsePairsPerPoint * static_cast<double>(cloud_.size())) skin_ = 0;
+    }
   } else {
     sums = list_sum();
   }

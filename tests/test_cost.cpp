@@ -509,6 +509,31 @@ TEST(OpenCl, SumsAreTheSameBitsInAnyOrder) {
   }
 }
 
+// The device grid's default skin is kept on a sparse cloud and dropped on a dense one, after the
+// first evaluation; either way the costs are those of no skin, to the bit.
+TEST(OpenCl, DefaultSkinOnlyOnSparseClouds) {
+  const Scene scene = corridor_scene(40, 200);
+  for (const double radius : {0.03, 0.3}) {
+    CostOptions options;
+    options.sigma = radius / 3;
+    options.radius = radius;
+    CostFunction with_default(scene.log, scene.trajectory, options, make_opencl_backend());
+    CostFunction without(scene.log, scene.trajectory, options, make_opencl_backend());
+    Calibration c{0.1, 0.05, -0.1, 0.02, 0.03, -0.1, 1.0, 0.0};
+    with_default.set_default_skin(c);
+    without.set_skin(0);
+    const CostEvaluation first = with_default.evaluate(c);
+    const bool sparse = first.pairs < CostFunction::kSparsePairsPerPoint * first.points;
+    EXPECT_EQ(sparse, radius < 0.1) << first.pairs << " pairs, " << first.points << " points";
+    EXPECT_EQ(first.cost, without.evaluate(c).cost);
+    for (int step = 0; step < 3; ++step) {
+      c.x += 1e-4;  // far less than half the skin
+      EXPECT_EQ(with_default.evaluate(c).cost, without.evaluate(c).cost);
+    }
+    EXPECT_EQ(with_default.neighbour_searches(), sparse ? 1u : 4u) << "radius " << radius;
+  }
+}
+
 TEST(OpenCl, DeviceIsFoundAndKernelsBuild) {
   const auto devices = list_opencl_devices();
   ASSERT_FALSE(devices.empty()) << "no OpenCL device: install pocl-opencl-icd";

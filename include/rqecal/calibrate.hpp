@@ -80,7 +80,7 @@ struct KernelStage {
   // Parameters the stage keeps where it starts (when others stay free); the default coarse stages
   // hold z, which wide kernels let drift along a z-pitch valley (docs/cost.md).
   std::array<bool, kNumParams> hold{};
-  double skin = -1;  // m, the stage's neighbour skin; < 0: CostFunction::search_skin
+  double skin = -1;  // m, the stage's neighbour skin; < 0: CostFunction::set_default_skin
 };
 
 // The default coarse stages in front of a search with kernel sigma and radius (0: derived):

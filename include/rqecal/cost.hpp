@@ -70,12 +70,18 @@ class CostFunction {
   // Candidate pairs (FLANN) or the device grid are searched within radius + skin and reused while
   // no point has moved more than skin / 2 since, which keeps the cost exact. 0 searches at every
   // evaluation.
-  void set_skin(double skin) { skin_ = skin; }
-  // The default skin for a search: half the radius for the host's pair list, a tenth of it for the
-  // device grid (keeping the grid saves the host's build: 1.4-1.6x on a sparse log, little on
-  // calibrate's dense clouds; the device's sums are exact, so the bits are those of no skin).
-  // Resolves the radius at `reference` first.
-  double search_skin(const Calibration& reference);
+  void set_skin(double skin) {
+    skin_ = skin;
+    skin_if_sparse_ = false;
+  }
+  // The default skin for a search, resolving the radius at `reference` first: half the radius for
+  // the host's pair list; a tenth of it for the device grid while the cloud is sparse (fewer than
+  // kSparsePairsPerPoint pairs per point at the first evaluation), where keeping the grid saves
+  // the host's build (1.4-1.6x), and none on denser clouds, where the skin's wider cells cost
+  // more candidates than the build saves (bench/RESULTS.md). The device's sums are exact, so the
+  // skin never changes the bits.
+  void set_default_skin(const Calibration& reference);
+  static constexpr double kSparsePairsPerPoint = 40;
   std::size_t neighbour_searches() const { return neighbour_searches_; }
 
   CostEvaluation evaluate(const Calibration& calib);
@@ -95,6 +101,7 @@ class CostFunction {
   std::unique_ptr<CostBackend> backend_;
   double radius_ = 0;
   double skin_ = 0;
+  bool skin_if_sparse_ = false;  // drop skin_ after the first evaluation if the cloud is dense
   WorldCloud cloud_;
   PairList candidates_;
   SkinAnchor candidates_at_;  // where the points were at the last search
