@@ -138,6 +138,22 @@ inline REAL taper_weight(const REAL d2, const REAL inv_r2) {
   return u * u;
 }
 
+// Pair (i, j) of a list (points p and covariances cov as 3 and 6 per point): whether it counts
+// (within r, scans min_gap apart), and then its exact weighted Gaussian *g and weight *w.
+inline int listed_pair(__global const REAL* p, __global const REAL* cov, __global const uint* scan,
+                       const uint i, const uint j, const REAL r2, const REAL s2,
+                       const uint min_gap, const int taper, ulong* g, ulong* w) {
+  const REAL dx = p[3 * i] - p[3 * j];
+  const REAL dy = p[3 * i + 1] - p[3 * j + 1];
+  const REAL dz = p[3 * i + 2] - p[3 * j + 2];
+  const REAL d2 = dx * dx + dy * dy + dz * dz;
+  if (!(d2 <= r2 && scan_gap(scan[i], scan[j]) >= min_gap)) return 0;
+  const REAL weight = taper ? taper_weight(d2, 1 / r2) : 1;
+  *g = to_fixed(weight * gaussian(dx, dy, dz, cov + 6 * i, cov + 6 * j, s2));
+  *w = to_fixed(weight);
+  return 1;
+}
+
 __kernel __attribute__((reqd_work_group_size(WG, 1, 1))) void pair_sum(
     __global const REAL* p, __global const REAL* cov, __global const uint* scan,
     __global const uint* first, __global const uint* second, const uint n_pairs, const REAL r2,
@@ -146,21 +162,15 @@ __kernel __attribute__((reqd_work_group_size(WG, 1, 1))) void pair_sum(
   __local ulong halves[4 * WG];
   __local uint counts[2 * WG];
   const uint base = get_group_id(0) * (WG * ITEMS) + get_local_id(0);
-  const REAL inv_r2 = 1 / r2;
   ulong sum = 0, weight = 0;
   uint count = 0;
   for (uint k = 0; k < ITEMS; ++k) {
     const uint n = base + k * WG;
     if (n < n_pairs) {
-      const uint i = first[n], j = second[n];
-      const REAL dx = p[3 * i] - p[3 * j];
-      const REAL dy = p[3 * i + 1] - p[3 * j + 1];
-      const REAL dz = p[3 * i + 2] - p[3 * j + 2];
-      const REAL d2 = dx * dx + dy * dy + dz * dz;
-      if (d2 <= r2 && scan_gap(scan[i], scan[j]) >= min_gap) {
-        const REAL w = taper ? taper_weight(d2, inv_r2) : 1;
-        sum += to_fixed(w * gaussian(dx, dy, dz, cov + 6 * i, cov + 6 * j, s2));
-        weight += to_fixed(w);
+      ulong g, w;
+      if (listed_pair(p, cov, scan, first[n], second[n], r2, s2, min_gap, taper, &g, &w)) {
+        sum += g;
+        weight += w;
         ++count;
       }
     }
@@ -197,19 +207,12 @@ __kernel __attribute__((reqd_work_group_size(WG, 1, 1))) void pair_point_sums(
     const REAL s2, const uint min_gap, const int taper, __global ulong* point_sums,
     __global uint* point_counts) {
   const uint base = get_group_id(0) * (WG * ITEMS) + get_local_id(0);
-  const REAL inv_r2 = 1 / r2;
   for (uint k = 0; k < ITEMS; ++k) {
     const uint n = base + k * WG;
     if (n < n_pairs) {
       const uint i = first[n], j = second[n];
-      const REAL dx = p[3 * i] - p[3 * j];
-      const REAL dy = p[3 * i + 1] - p[3 * j + 1];
-      const REAL dz = p[3 * i + 2] - p[3 * j + 2];
-      const REAL d2 = dx * dx + dy * dy + dz * dz;
-      if (d2 <= r2 && scan_gap(scan[i], scan[j]) >= min_gap) {
-        const REAL w = taper ? taper_weight(d2, inv_r2) : 1;
-        const ulong g = to_fixed(w * gaussian(dx, dy, dz, cov + 6 * i, cov + 6 * j, s2));
-        const ulong fw = to_fixed(w);
+      ulong g, fw;
+      if (listed_pair(p, cov, scan, i, j, r2, s2, min_gap, taper, &g, &fw)) {
         atom_add(&point_sums[2 * i], g);
         atom_add(&point_sums[2 * i + 1], fw);
         atom_add(&point_sums[2 * j], g);

@@ -396,18 +396,11 @@ class OpenClBackend final : public CostBackend {
       }
       run(k, groups);
       const GroupSums pairs = read_partials(partial_fixed_, partial_counts_, groups);
-      if (params.per_point) {
-        const bool searched = sums.searched;
-        sums = point_mean_sums(pairs, params);
-        sums.searched = searched;
-        return sums;
-      }
-      check_partners(pairs);
+      const bool searched = sums.searched;
       const double peak = isotropic_peak(params.sigma);
-      sums.pair_sum = peak * pairs.sum;
-      sums.weight_sum = pairs.weight;
-      sums.pairs = pairs.count;
-      if (params.min_scan_gap == 0) {
+      sums = params.per_point ? point_mean_sums(pairs, params) : pair_sums(pairs, peak);
+      sums.searched = searched;
+      if (!params.per_point && params.min_scan_gap == 0) {
         sums.self_sum = peak * read_partials(partial_self_, partial_self_counts_, groups).sum;
       }
     } catch (const cl::Error& e) {
@@ -444,10 +437,7 @@ class OpenClBackend final : public CostBackend {
                  params.radius * params.radius, s2, static_cast<cl_uint>(params.min_scan_gap),
                  static_cast<cl_int>(params.taper), partial_fixed_, partial_counts_);
         run(pair_kernel_, groups);
-        const GroupSums pairs = read_partials(partial_fixed_, partial_counts_, groups);
-        sums.pair_sum = peak * pairs.sum;
-        sums.weight_sum = pairs.weight;
-        sums.pairs = pairs.count;
+        sums = pair_sums(read_partials(partial_fixed_, partial_counts_, groups), peak);
       }
       if (params.min_scan_gap > 0) return sums;  // no self terms
       const std::size_t groups = group_count(n_points);
@@ -531,11 +521,18 @@ class OpenClBackend final : public CostBackend {
 
   // KernelSums of the per-point mean from its reduced partials (grid or pair list).
   static KernelSums point_mean_sums(const GroupSums& means, const KernelParams& params) {
-    check_partners(means);
+    KernelSums sums = pair_sums(means, isotropic_peak(params.sigma));
+    sums.pairs /= 2;  // each pair was met from both ends
+    return sums;
+  }
+
+  // KernelSums of reduced partials: the sum in the kernels' unit times the peak.
+  static KernelSums pair_sums(const GroupSums& reduced, double peak) {
+    check_partners(reduced);
     KernelSums sums;
-    sums.pair_sum = isotropic_peak(params.sigma) * means.sum;
-    sums.weight_sum = means.weight;
-    sums.pairs = means.count / 2;  // each pair was met from both ends
+    sums.pair_sum = peak * reduced.sum;
+    sums.weight_sum = reduced.weight;
+    sums.pairs = reduced.count;
     return sums;
   }
 
