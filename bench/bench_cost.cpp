@@ -53,13 +53,15 @@ CostOptions options_for(Setup setup) {
 }
 
 void run(benchmark::State& state, const std::string& backend, bool device_grid, double skin,
-         Setup setup = Setup::kPaper, bool move = false) {
+         Setup setup = Setup::kPaper, bool move = false, int cell_reach = 0) {
   const SimLog& sim = room_log(static_cast<int>(state.range(0)));
   const LidarLog log = sim.lidar_log();
   const Trajectory trajectory = sim.trajectory();
   CostOptions options = options_for(setup);
   options.device_grid = device_grid;
-  CostFunction cost(log, trajectory, options, make_backend(backend));
+  OpenClOptions opencl;
+  opencl.grid_cell_reach = cell_reach;
+  CostFunction cost(log, trajectory, options, make_backend(backend, opencl));
   cost.set_skin(skin);
   CostEvaluation e = cost.evaluate(sim.truth);
   Calibration moved = sim.truth;
@@ -110,6 +112,14 @@ void BM_Reuse_OpenClGrid_Calibrate(benchmark::State& s) {
 }
 void BM_Rebuild_OpenClGrid_Calibrate(benchmark::State& s) {
   run(s, "opencl", true, skin_of(s, Setup::kCalibrate), Setup::kCalibrate, true);
+}
+// The device grid with cells of r / range(1) (partners within that many cells), rebuilt at every
+// evaluation; the grid's own choice is the plain Evaluate row.
+void BM_CellReach_OpenClGrid_Calibrate(benchmark::State& s) {
+  run(s, "opencl", true, 0, Setup::kCalibrate, true, static_cast<int>(s.range(1)));
+}
+void BM_CellReach_OpenClGrid_Sparse(benchmark::State& s) {
+  run(s, "opencl", true, 0, Setup::kSparse, true, static_cast<int>(s.range(1)));
 }
 
 // The in-cache ceiling of the pair kernel: 4,000 points in a 10 cm cube, all within the radius of
@@ -173,6 +183,14 @@ const bool kSkinBenchmarksRegistered = [] {
   }
   return true;
 }();
+BENCHMARK(BM_CellReach_OpenClGrid_Calibrate)
+    ->ArgsProduct({{10}, {1, 2}})
+    ->Unit(benchmark::kMillisecond)
+    ->UseRealTime();
+BENCHMARK(BM_CellReach_OpenClGrid_Sparse)
+    ->ArgsProduct({{26}, {1, 2}})
+    ->Unit(benchmark::kMillisecond)
+    ->UseRealTime();
 BENCHMARK(BM_Reuse_Cpu)->Arg(2)->Arg(10)->Unit(benchmark::kMillisecond)->UseRealTime();
 BENCHMARK(BM_Reuse_OpenClList)->Arg(2)->Arg(10)->Unit(benchmark::kMillisecond)->UseRealTime();
 

@@ -1,11 +1,12 @@
 // Gaussian pair sum with the neighbour search on the device. Points are sorted by the cell of a
-// uniform grid of edge r, cells by key (z, y, x) and points by x within a cell, so the three
-// cells of a row (fixed y and z) around a cell hold one run of points in ascending x. The host
-// tabulates each cell's 3 x 3 rows as point ranges, and groups of up to VW consecutive points of
-// one line of cells. One work-item per group holds its points in the vector lanes, skips rows
-// farther than r in y and z and reads, in each other row, the x window that can hold partners
-// (binary-searched in long rows), each partner broadcast to the lanes. On the simulated room
-// this tests 2.3 candidates per counted pair, where the 27 whole cells test 4 (bench/RESULTS.md).
+// uniform grid of edge r / reach (reach 1 or 2), cells by key (z, y, x) and points by x within a
+// cell, so the 2 reach + 1 cells of a row (fixed y and z) around a cell hold one run of points in
+// ascending x. The host tabulates each cell's (2 reach + 1)^2 rows as point ranges, and groups of
+// up to VW consecutive points of one line of cells. One work-item per group holds its points in
+// the vector lanes, skips rows farther than r in y and z and reads, in each other row, the x
+// window that can hold partners (binary-searched in long rows), each partner broadcast to the
+// lanes. On the simulated room this tests 2.3 candidates per counted pair at reach 1, where the
+// 27 whole cells test 4 (bench/RESULTS.md); reach 2 tests fewer on crowded clouds.
 // The host prepends: REAL (double), REALV and VW (vector type and width), WG (work-group size).
 // Shares gaussian_of_s() and reduce_group() with rqe_sum.cl, compiled in front of this file.
 
@@ -67,14 +68,16 @@ inline void add_terms(const Points* pts, Lanes* acc, const REALV d2, const LONGV
   acc->count -= ok;  // true lanes are -1
 }
 
-// The grid's geometry: cell (cx, cy, cz) spans [lo + (c - 1) h, lo + c h) on each axis (h = r
-// without a skin), with the sorted cell keys and each cell's nine rows (dz, dy in -1..1, dz
-// major) as point ranges [begin, end). With a skin, the grid is kept while no point has moved
+// The grid's geometry: cell (cx, cy, cz) spans [lo + (c - reach) h, lo + (c - reach + 1) h) on
+// each axis (h = r / reach without a skin), with the sorted cell keys and each cell's
+// (2 reach + 1)^2 rows (dz, dy in -reach..reach, dz major) as point ranges [begin, end), each row
+// the cells cx - reach .. cx + reach. With a skin, the grid is kept while no point has moved
 // more than `move` (half the skin) since it was built: cells, rows and the x order are those of
 // the build positions (x0, ascending in each row), h = r + skin, and every bound below widens
 // by `move`.
 typedef struct {
   REAL lo_y, lo_z, h, move;
+  int reach;
   __global const ulong* keys;
   __global const uint2* rows;
   __global const REAL* x0;
@@ -93,8 +96,9 @@ inline uint first_x_at_least(__global const REAL* x0, uint begin, uint end, cons
 }
 
 // Distance from v to the cell interval of index c along one axis, per lane (0 inside).
-inline REALV gap_to_cell_v(const REALV v, const long c, const REAL lo, const REAL h) {
-  const REAL a = lo + (c - 1) * h, b = a + h;
+inline REALV gap_to_cell_v(const REALV v, const long c, const REAL lo, const REAL h,
+                           const int reach) {
+  const REAL a = lo + (c - reach) * h, b = a + h;
   return max(max((REALV)a - v, v - (REALV)b), (REALV)0);
 }
 
@@ -123,12 +127,16 @@ inline void visit_group(const Points* pts, const Grid* g, const uint first, cons
   __global const REAL* c = pts->cov;
   REALV ci[6];
   for (int a = 0; a < 6; ++a) ci[a] = pts->isotropic ? zero : VLOAD(0, c + a * n + first);
-  for (int k = 0; k < 9; ++k) {
-    uint b = g->rows[9 * c_first + k].x, e = g->rows[9 * c_last + k].y;
+  const int side = 2 * g->reach + 1, n_rows = side * side;
+  for (int k = 0; k < n_rows; ++k) {
+    uint b = g->rows[n_rows * c_first + k].x, e = g->rows[n_rows * c_last + k].y;
     if (only_after) b = max(b, first + 1);
     if (b >= e) continue;
-    const REALV ez = max(gap_to_cell_v(pz, cz + k / 3 - 1, g->lo_z, h) - slack - g->move, zero);
-    const REALV ey = max(gap_to_cell_v(py, cy + k % 3 - 1, g->lo_y, h) - slack - g->move, zero);
+    const long dz = k / side - g->reach, dy = k % side - g->reach;
+    const REALV ez =
+        max(gap_to_cell_v(pz, cz + dz, g->lo_z, h, g->reach) - slack - g->move, zero);
+    const REALV ey =
+        max(gap_to_cell_v(py, cy + dy, g->lo_y, h, g->reach) - slack - g->move, zero);
     const REALV e2 = ey * ey + ez * ez;
     const LONGV near = valid & (e2 <= r2);
     if (!any(near)) continue;
@@ -177,9 +185,9 @@ inline Points make_points(__global const REAL* p, __global const REAL* cov,
 }
 
 inline Grid make_grid(const REAL lo_y, const REAL lo_z, const REAL h, const REAL move,
-                      __global const ulong* keys, __global const uint2* rows,
+                      const int reach, __global const ulong* keys, __global const uint2* rows,
                       __global const REAL* x0) {
-  Grid g = {lo_y, lo_z, h, move, keys, rows, x0};
+  Grid g = {lo_y, lo_z, h, move, reach, keys, rows, x0};
   return g;
 }
 
@@ -188,7 +196,8 @@ inline Grid make_grid(const REAL lo_y, const REAL lo_z, const REAL h, const REAL
       __global const ulong *cell_keys, __global const uint2 *rows,                              \
       __global const uint *point_cell, __global const REAL *x0, const uint n_points,            \
       const uint stride, const REAL lo_y, const REAL lo_z, const REAL h, const REAL move,       \
-      const REAL r2, const REAL s2, const uint min_gap, const int isotropic, const int taper
+      const int reach, const REAL r2, const REAL s2, const uint min_gap, const int isotropic,   \
+      const int taper
 
 // A group's points, one per lane: the exact sum of each point's terms, of their weights (the
 // taper's, or without it one per partner) and its partner count.
@@ -227,7 +236,7 @@ __kernel __attribute__((reqd_work_group_size(WG, 1, 1))) void grid_sum(
   uint count = 0, flagged = 0;
   if (gid < n_groups) {
     const Points pts = make_points(p, cov, scan, stride, r2, s2, min_gap, isotropic, taper);
-    const Grid grid = make_grid(lo_y, lo_z, h, move, cell_keys, rows, x0);
+    const Grid grid = make_grid(lo_y, lo_z, h, move, reach, cell_keys, rows, x0);
     const uint2 group = groups[gid];
     PointSums point;
     group_point_sums(&grid, &pts, group, point_cell, 1, &point);
@@ -263,7 +272,7 @@ __kernel __attribute__((reqd_work_group_size(WG, 1, 1))) void grid_point_mean(
   uint count = 0, flagged = 0;
   if (gid < n_groups) {
     const Points pts = make_points(p, cov, scan, stride, r2, s2, min_gap, isotropic, taper);
-    const Grid grid = make_grid(lo_y, lo_z, h, move, cell_keys, rows, x0);
+    const Grid grid = make_grid(lo_y, lo_z, h, move, reach, cell_keys, rows, x0);
     const uint2 group = groups[gid];
     PointSums point;
     group_point_sums(&grid, &pts, group, point_cell, 0, &point);

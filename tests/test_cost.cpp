@@ -311,7 +311,7 @@ TEST(OpenCl, DeviceGridMatchesBruteForce) {
       cloud.cov.push_back(clump.cov[i]);
       cloud.scan.push_back(clump.scan[i] + 40);
     }
-    cloud.p_G.push_back(cloud.p_G[5]);                                      // a duplicate point
+    cloud.p_G.push_back(cloud.p_G[5]);  // a duplicate point
     cloud.cov.push_back(cloud.cov[5]);
     cloud.scan.push_back(cloud.scan.back() + 1);
     auto backend = make_opencl_backend();
@@ -486,6 +486,9 @@ TEST(OpenCl, SumsAreTheSameBitsInAnyOrder) {
       const KernelSums plain = make_opencl_backend()->grid_sum(cloud, params);
       ASSERT_GT(plain.pairs, 1000u);
       same_bits(plain, make_opencl_backend()->grid_sum(shuffled, params));
+      OpenClOptions half_cells;  // cells of r / 2, partners within two cells
+      half_cells.grid_cell_reach = 2;
+      same_bits(plain, make_opencl_backend(half_cells)->grid_sum(shuffled, params));
 
       WorldCloud moved = cloud;  // built at `cloud`, evaluated within skin / 2 of it
       for (std::size_t i = 0; i < moved.size(); ++i) {
@@ -493,11 +496,15 @@ TEST(OpenCl, SumsAreTheSameBitsInAnyOrder) {
       }
       KernelParams skinned = params;
       skinned.skin = 0.02;
-      auto kept = make_opencl_backend();
-      kept->grid_sum(cloud, skinned);
-      const KernelSums reused = kept->grid_sum(moved, skinned);
-      EXPECT_FALSE(reused.searched);
-      same_bits(reused, make_opencl_backend()->grid_sum(moved, params));
+      for (const int reach : {1, 2}) {
+        OpenClOptions o;
+        o.grid_cell_reach = reach;
+        auto kept = make_opencl_backend(o);
+        kept->grid_sum(cloud, skinned);
+        const KernelSums reused = kept->grid_sum(moved, skinned);
+        EXPECT_FALSE(reused.searched);
+        same_bits(reused, make_opencl_backend()->grid_sum(moved, params));
+      }
 
       PairList pairs, reversed;
       radius_pairs(cloud.p_G, params.radius, &pairs);
@@ -532,6 +539,36 @@ TEST(OpenCl, DefaultSkinOnlyOnSparseClouds) {
     }
     EXPECT_EQ(with_default.neighbour_searches(), sparse ? 1u : 4u) << "radius " << radius;
   }
+}
+
+// On a crowded cloud the grid switches to cells of r / 2 after its first build; the sums stay
+// those of cells of r, to the bit, and match the reference.
+TEST(OpenCl, CrowdedCloudsKeepTheirBitsWithHalfCells) {
+  WorldCloud cloud;
+  std::mt19937 rng(5);
+  std::uniform_real_distribution<double> u(0, 1), n(-0.01, 0.01);
+  for (int i = 0; i < 20000; ++i) {  // a 1 m x 1 m wall: ~290 points per cell of r = 0.12 m
+    cloud.p_G.emplace_back(u(rng), 0.3 * u(rng) + n(rng), u(rng));
+    cloud.cov.push_back({0, 0, 0, 0, 0, 0});
+    cloud.scan.push_back(static_cast<std::uint32_t>(i / 100));
+  }
+  const KernelParams params{0.12, 0.03, 2, true, true};
+  OpenClOptions whole_cells;
+  whole_cells.grid_cell_reach = 1;
+  const KernelSums expected = make_opencl_backend(whole_cells)->grid_sum(cloud, params);
+  auto automatic = make_opencl_backend();
+  for (int evaluation = 0; evaluation < 3; ++evaluation) {
+    const KernelSums s = automatic->grid_sum(cloud, params);
+    EXPECT_TRUE(s.searched);
+    EXPECT_EQ(s.pairs, expected.pairs);
+    EXPECT_EQ(s.pair_sum, expected.pair_sum);
+    EXPECT_EQ(s.weight_sum, expected.weight_sum);
+  }
+  PairList pairs;
+  radius_pairs(cloud.p_G, params.radius, &pairs);
+  const KernelSums reference = make_cpu_backend()->sum(cloud, pairs, params);
+  EXPECT_EQ(expected.pairs, reference.pairs);
+  EXPECT_NEAR(expected.pair_sum, reference.pair_sum, 1e-9 * std::abs(reference.pair_sum));
 }
 
 TEST(OpenCl, DeviceIsFoundAndKernelsBuild) {

@@ -154,7 +154,7 @@ std::shared_ptr<Runtime> runtime_for(const cl::Device& device, int work_group_si
 
 // Points sorted by the cell of a uniform grid with cell edge h = radius, as rqe_grid.cl reads
 // them: coordinates and covariances as blocks of `stride` (structure of arrays, padded by one
-// vector). Cell (cx, cy, cz) spans [lo + (c - 1) h, lo + c h) per axis.
+// vector). Cell (cx, cy, cz) spans [lo + (c - reach) h, lo + (c - reach + 1) h) per axis.
 struct CellGrid {
   static constexpr int kKeyBits = 21;  // per axis, as KEY_BITS in rqe_grid.cl
   struct Entry {
@@ -172,13 +172,16 @@ struct CellGrid {
   std::vector<cl_ulong> cell_keys;  // sorted, unique
   std::vector<cl_uint> cell_start;  // cell c: points [start[c], start[c+1])
   std::vector<cl_uint> point_cell;
-  std::vector<cl_uint2> rows;  // cell c, row k = 3 (dz + 1) + (dy + 1): points [x, y)
+  // Cell c, row k = side (dz + reach) + (dy + reach), side = 2 reach + 1: points [x, y).
+  std::vector<cl_uint2> rows;
   std::vector<double> x0;  // with a skin: the build positions' x in cell order (p's x block else)
   // Runs of up to kVectorWidth points (first, count) in one line of cells (fixed y, z), their
   // cells at most one apart in x: one work-item each in the group kernels (rqe_grid.cl).
   std::vector<cl_uint2> groups;
   Eigen::Vector3d lo;
   double h = 0;
+  int reach = 1;          // cells of edge (radius + skin) / reach; partners lie within reach cells
+  int next_reach = 1;     // what the next build should use, from this one's crowding
   bool isotropic = true;  // every covariance is zero: the kernel needs no cov buffer
   double built_radius = 0, built_skin = 0;  // what the last build was for
   SkinAnchor built_at;                      // and where the points were then
@@ -188,19 +191,29 @@ struct CellGrid {
     return radius == built_radius && built_at.holds(cloud, skin);
   }
 
-  // Cells of edge radius + skin (skin >= 0).
-  void build(const WorldCloud& cloud, double radius, double skin) {
+  // Cells of edge (radius + skin) / cell_reach (skin >= 0).
+  void build(const WorldCloud& cloud, double radius, double skin, int cell_reach) {
     lo = cloud.p_G.front();
-    for (const auto& x : cloud.p_G) lo = lo.cwiseMin(x);
-    h = radius + skin;
+    Eigen::Vector3d hi = lo;
+    for (const auto& x : cloud.p_G) {
+      lo = lo.cwiseMin(x);
+      hi = hi.cwiseMax(x);
+    }
+    const double limit = static_cast<double>((1ULL << kKeyBits) - 2);
+    reach = cell_reach;
+    h = (radius + skin) / reach;
+    if (reach > 1 && !(((hi - lo) / h).maxCoeff() + reach < limit)) {  // a very long cloud
+      reach = 1;
+      h = radius + skin;
+    }
     built_radius = radius;
     built_skin = skin;
     built_at.set(cloud, skin);
-    const double limit = static_cast<double>((1ULL << kKeyBits) - 2);
     order.resize(cloud.size());
     for (std::size_t i = 0; i < cloud.size(); ++i) {
-      // +1 keeps the rows below a cell non-negative (rqe_grid.cl: cell c spans lo + (c - 1) h).
-      const Eigen::Vector3d c = ((cloud.p_G[i] - lo).array() / h).floor() + 1.0;
+      // + reach keeps the rows below a cell non-negative (rqe_grid.cl: cell c spans from
+      // lo + (c - reach) h).
+      const Eigen::Vector3d c = ((cloud.p_G[i] - lo).array() / h).floor() + reach;
       if (!(c.maxCoeff() < limit)) {
         throw Error(
             "OpenCL grid: the cloud spans more than 2^21 cells of the radius per axis; "
@@ -233,6 +246,7 @@ struct CellGrid {
       point_cell[n] = static_cast<cl_uint>(cell_keys.size() - 1);
     }
     cell_start.push_back(static_cast<cl_uint>(order.size()));
+    choose_next_reach();
     build_rows();
     build_groups();
   }
@@ -250,6 +264,21 @@ struct CellGrid {
         for (int a = 0; a < 6; ++a) cov[a * stride + n] = cloud.cov[i][a];
       }
     }
+  }
+
+  // On crowded clouds cells of r / 2 (25 rows of 5 cells) test fewer candidates than cells of r
+  // (9 rows of 3) at more row set-ups and a larger host build: 15-35 % faster per evaluation
+  // where a point's cell of r holds 100 or more points on average, slower on sparse clouds
+  // (bench/RESULTS.md). Halving a cell takes 4-7x fewer points per cell on these surfaces, so a
+  // grid of r / 2 goes back to r below 15. The reach never changes the sum's bits.
+  void choose_next_reach() {
+    double crowd = 0;  // the mean over points of their cell's population
+    for (std::size_t c = 0; c + 1 < cell_start.size(); ++c) {
+      const double k = cell_start[c + 1] - cell_start[c];
+      crowd += k * k;
+    }
+    crowd /= static_cast<double>(order.size());
+    next_reach = reach == 1 ? (crowd >= 100 ? 2 : 1) : (crowd < 15 ? 1 : reach);
   }
 
   // The OpenCL device waits while the host sorts (on PoCL it is the same CPU), so two threads
@@ -282,22 +311,24 @@ struct CellGrid {
     }
   }
 
-  // Row (dy, dz) of cell (cx, cy, cz) holds the cells (cx - 1 .. cx + 1, cy + dy, cz + dz): key
-  // range [key + offset - 1, key + offset + 1] for a fixed offset, which rises with the key, so
-  // one sweep per row offset finds them for every cell.
+  // Row (dy, dz) of cell (cx, cy, cz) holds the cells (cx - reach .. cx + reach, cy + dy,
+  // cz + dz): key range [key + offset - reach, key + offset + reach] for a fixed offset, which
+  // rises with the key, so one sweep per row offset finds them for every cell.
   void build_rows() {
     const std::size_t n_cells = cell_keys.size();
-    rows.resize(9 * n_cells);
-    for (int k = 0; k < 9; ++k) {
-      const std::int64_t offset = (static_cast<std::int64_t>(k / 3 - 1) << (2 * kKeyBits)) +
-                                  (static_cast<std::int64_t>(k % 3 - 1) << kKeyBits);
+    const int side = 2 * reach + 1, n_rows = side * side;
+    rows.resize(n_rows * n_cells);
+    for (int k = 0; k < n_rows; ++k) {
+      const std::int64_t offset = (static_cast<std::int64_t>(k / side - reach) << (2 * kKeyBits)) +
+                                  (static_cast<std::int64_t>(k % side - reach) << kKeyBits);
       std::size_t first = 0, last = 0;
       for (std::size_t c = 0; c < n_cells; ++c) {
-        const std::uint64_t low = cell_keys[c] + offset - 1, high = cell_keys[c] + offset + 1;
+        const std::uint64_t low = cell_keys[c] + offset - reach,
+                            high = cell_keys[c] + offset + reach;
         while (first < n_cells && cell_keys[first] < low) ++first;
         last = std::max(last, first);
         while (last < n_cells && cell_keys[last] <= high) ++last;
-        rows[9 * c + k] = {{cell_start[first], cell_start[last]}};
+        rows[n_rows * c + k] = {{cell_start[first], cell_start[last]}};
       }
     }
   }
@@ -311,7 +342,12 @@ void set_args(cl::Kernel& kernel, const Args&... args) {
 
 class OpenClBackend final : public CostBackend {
  public:
-  explicit OpenClBackend(const OpenClOptions& options) : wg_(options.work_group_size) {
+  explicit OpenClBackend(const OpenClOptions& options)
+      : wg_(options.work_group_size), cell_reach_(options.grid_cell_reach) {
+    if (cell_reach_ < 0 || cell_reach_ > 2) {
+      throw Error("OpenCL: the grid's cell reach must be 0 (automatic), 1 or 2, got " +
+                  std::to_string(cell_reach_));
+    }
     if (wg_ <= 0 || (wg_ & (wg_ - 1)) != 0) {
       throw Error("OpenCL: work-group size must be a power of two, got " + std::to_string(wg_));
     }
@@ -348,7 +384,8 @@ class OpenClBackend final : public CostBackend {
       if (reuse) {
         grid_.refresh(cloud);
       } else {
-        grid_.build(cloud, params.radius, std::max(params.skin, 0.0));
+        grid_.build(cloud, params.radius, std::max(params.skin, 0.0),
+                    cell_reach_ > 0 ? cell_reach_ : grid_.next_reach);
         sums.searched = true;
       }
       const auto n_points = static_cast<cl_uint>(cloud.size());
@@ -384,10 +421,10 @@ class OpenClBackend final : public CostBackend {
       const auto bind = [&](const auto&... outputs) {
         set_args(k, points_, covariances_, scans_, cell_keys_, rows_, point_cell_, x0, n_points,
                  static_cast<cl_uint>(grid_.stride), grid_.lo.y(), grid_.lo.z(), grid_.h,
-                 0.5 * grid_.built_skin, params.radius * params.radius,
-                 2 * params.sigma * params.sigma, static_cast<cl_uint>(params.min_scan_gap),
-                 static_cast<cl_int>(grid_.isotropic), static_cast<cl_int>(params.taper),
-                 groups_, n_groups, outputs...);
+                 0.5 * grid_.built_skin, static_cast<cl_int>(grid_.reach),
+                 params.radius * params.radius, 2 * params.sigma * params.sigma,
+                 static_cast<cl_uint>(params.min_scan_gap), static_cast<cl_int>(grid_.isotropic),
+                 static_cast<cl_int>(params.taper), groups_, n_groups, outputs...);
       };
       if (params.per_point) {
         bind(partial_fixed_, partial_counts_);
@@ -418,9 +455,10 @@ class OpenClBackend final : public CostBackend {
     }
     cloud.check_consistent();
     if (params.per_point && pair_point_kernel_() == nullptr) {
-      throw Error("OpenCL: the per-point mean over a pair list needs 64-bit atomics "
-                  "(cl_khr_int64_base_atomics), which " + device_name_ +
-                  " lacks; use the device grid (--neighbours grid)");
+      throw Error(
+          "OpenCL: the per-point mean over a pair list needs 64-bit atomics "
+          "(cl_khr_int64_base_atomics), which " +
+          device_name_ + " lacks; use the device grid (--neighbours grid)");
     }
     KernelSums sums;
     if (cloud.size() == 0) return sums;
@@ -592,6 +630,7 @@ class OpenClBackend final : public CostBackend {
   }
 
   int wg_;
+  int cell_reach_;  // 0: the grid chooses (CellGrid::choose_next_reach)
   std::shared_ptr<Runtime> rt_;
   cl::Kernel pair_kernel_, self_kernel_, grid_kernel_, point_mean_kernel_, point_means_kernel_;
   cl::Kernel pair_point_kernel_;  // none without 64-bit atomics

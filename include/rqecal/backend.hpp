@@ -61,6 +61,9 @@ struct OpenClOptions {
   // environment variable RQECAL_OPENCL_DEVICE is read when this is empty.
   std::string device;
   int work_group_size = 128;
+  // The device grid's cells are of edge (radius + skin) / reach, so partners lie within `reach`
+  // cells: 1 or 2, or 0 to let the grid choose by how crowded its cells are. Same sums either way.
+  int grid_cell_reach = 0;
 };
 std::unique_ptr<CostBackend> make_opencl_backend(const OpenClOptions& options = {});
 
