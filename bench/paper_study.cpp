@@ -47,6 +47,7 @@ int main(int argc, char** argv) {
   double range_noise = 0.05;
   std::string seed_list;
   std::uint32_t noise_seed = 0;
+  int restarts = CalibrateOptions{}.restarts;
   app.add_option("--envs", envs, "Environments, comma-separated")->capture_default_str();
   app.add_option("--seeds", seeds, "Trajectories per environment (seeds 1..N)")
       ->capture_default_str();
@@ -84,6 +85,10 @@ int main(int argc, char** argv) {
   app.add_option("--max-errors", max_errors,
                  "Fail (exit 1) when a run's error exceeds these: x,y,z,roll,pitch,yaw,scale in "
                  "mm, deg, 1e-3 (the reduced study's ctest)");
+  app.add_option("--restarts", restarts,
+                 "Further search rounds from the best point in each stage (rqecal --restarts)")
+      ->capture_default_str()
+      ->check(CLI::NonNegativeNumber);
   app.add_option("--out", out, "Output prefix (writes <out>.csv and <out>.md)")->required();
   CLI11_PARSE(app, argc, argv);
   std::array<double, 7> bounds;
@@ -160,6 +165,7 @@ int main(int argc, char** argv) {
       options.initial = log.initial;
       if (fix_scale) options.initial.scale = log.truth.scale;
       options.free[kScale] = !fix_scale;
+      options.restarts = restarts;
       std::vector<KernelStage> stages;
       if (schedule == "auto") stages = default_coarse_stages(sigma, radius);
       stages.push_back({sigma, radius});
