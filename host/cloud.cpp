@@ -1,8 +1,15 @@
 #include "rqecal/cloud.hpp"
 
+#include "parallel.hpp"
 #include "rqecal/error.hpp"
 
 namespace rqecal {
+namespace {
+
+// Clouds smaller than this are projected on one thread: a thread's start costs more there.
+constexpr std::size_t kParallelProjection = 50000;
+
+}  // namespace
 
 void WorldCloud::check_consistent() const {
   if (cov.size() != p_G.size() || scan.size() != p_G.size()) {
@@ -45,15 +52,16 @@ Eigen::Matrix<double, 3, 6> point_jacobian(const Eigen::Matrix3d& R_k, const Eig
 
 void project(const LidarLog& log, const Trajectory& trajectory, const Calibration& calib,
              const Matrix6d& Q, WorldCloud* cloud, double range_sigma) {
-  cloud->p_G.clear();
-  cloud->cov.clear();
-  cloud->scan.clear();
-  cloud->scans_used = 0;
+  // First the scans' poses, then their points into place, scans split over two threads.
+  struct ScanPose {
+    std::size_t scan, first_point;
+    Eigen::Matrix3d R_k;
+    Eigen::Vector3d origin;
+  };
+  std::vector<ScanPose> poses;
+  poses.reserve(log.num_scans());
   cloud->scans_dropped = 0;
-  const Eigen::Matrix3d R_C_L = calib.R_C_L();
-  const Eigen::Vector3d t_C_L = calib.t_C_L();
-  const bool has_covariance = !Q.isZero(0);
-  const double range_var = range_sigma * range_sigma;
+  std::size_t points = 0;
   for (std::size_t k = 0; k < log.num_scans(); ++k) {
     Eigen::Quaterniond q_G_C;
     Eigen::Vector3d t_G_C;
@@ -61,30 +69,48 @@ void project(const LidarLog& log, const Trajectory& trajectory, const Calibratio
       ++cloud->scans_dropped;
       continue;
     }
-    ++cloud->scans_used;
-    const Eigen::Matrix3d R_k = q_G_C.toRotationMatrix();
-    const Eigen::Vector3d origin = calib.scale * t_G_C;
-    for (std::size_t n = log.scan_begin[k]; n < log.scan_begin[k + 1]; ++n) {
-      const Eigen::Vector3d q = R_C_L * log.points_L[n] + t_C_L;
-      cloud->p_G.push_back(origin + R_k * q);
-      cloud->scan.push_back(static_cast<std::uint32_t>(k));
-      SymMat3 c{0, 0, 0, 0, 0, 0};
-      if (has_covariance || range_var > 0) {
-        Eigen::Matrix3d S = Eigen::Matrix3d::Zero();
-        if (has_covariance) {
-          const Eigen::Matrix<double, 3, 6> J = point_jacobian(R_k, q, calib.scale);
-          S = J * Q * J.transpose();
-        }
-        const double range = range_var > 0 ? log.points_L[n].norm() : 0.0;
-        if (range > 0) {
-          const Eigen::Vector3d b = R_k * (R_C_L * log.points_L[n]) / range;
-          S += range_var * b * b.transpose();
-        }
-        c = {S(0, 0), S(0, 1), S(0, 2), S(1, 1), S(1, 2), S(2, 2)};
-      }
-      cloud->cov.push_back(c);
-    }
+    poses.push_back({k, points, q_G_C.toRotationMatrix(), calib.scale * t_G_C});
+    points += log.scan_begin[k + 1] - log.scan_begin[k];
   }
+  cloud->scans_used = poses.size();
+  cloud->p_G.resize(points);
+  cloud->cov.resize(points);
+  cloud->scan.resize(points);
+  const bool has_covariance = !Q.isZero(0);
+  const double range_var = range_sigma * range_sigma;
+  cloud->zero_covariance = !has_covariance && !(range_var > 0);
+
+  const Eigen::Matrix3d R_C_L = calib.R_C_L();
+  const Eigen::Vector3d t_C_L = calib.t_C_L();
+  const auto fill = [&](std::size_t begin, std::size_t end) {
+    for (std::size_t s = begin; s < end; ++s) {
+      const ScanPose& pose = poses[s];
+      std::size_t out = pose.first_point;
+      for (std::size_t n = log.scan_begin[pose.scan]; n < log.scan_begin[pose.scan + 1];
+           ++n, ++out) {
+        const Eigen::Vector3d q = R_C_L * log.points_L[n] + t_C_L;
+        cloud->p_G[out] = pose.origin + pose.R_k * q;
+        cloud->scan[out] = static_cast<std::uint32_t>(pose.scan);
+        SymMat3 c{0, 0, 0, 0, 0, 0};
+        if (!cloud->zero_covariance) {
+          Eigen::Matrix3d S = Eigen::Matrix3d::Zero();
+          if (has_covariance) {
+            const Eigen::Matrix<double, 3, 6> J = point_jacobian(pose.R_k, q, calib.scale);
+            S = J * Q * J.transpose();
+          }
+          const double range = range_var > 0 ? log.points_L[n].norm() : 0.0;
+          if (range > 0) {
+            const Eigen::Vector3d b = pose.R_k * (R_C_L * log.points_L[n]) / range;
+            S += range_var * b * b.transpose();
+          }
+          c = {S(0, 0), S(0, 1), S(0, 2), S(1, 1), S(1, 2), S(2, 2)};
+        }
+        cloud->cov[out] = c;
+      }
+    }
+  };
+  // Halves of the scans: about as many points each.
+  in_two_halves(poses.size(), points < kParallelProjection ? poses.size() + 1 : 0, fill);
 }
 
 }  // namespace rqecal

@@ -95,3 +95,49 @@ TEST(Projection, DropsAndCountsScansOutsideThePoses) {
   EXPECT_EQ(cloud.size(), 3u);
   EXPECT_EQ(cloud.scan, (std::vector<std::uint32_t>{0, 1, 1}));
 }
+
+// A cloud large enough to be projected on two threads: every point where the chain puts it, in
+// scan order, with the scans outside the poses dropped at both ends.
+TEST(Projection, LargeCloudsMatchThePointByPointChain) {
+  LidarLog log;
+  std::mt19937 rng(4);
+  std::uniform_real_distribution<double> u(-5, 5);
+  for (int k = 0; k < 300; ++k) {
+    std::vector<Eigen::Vector3d> points;
+    for (int i = 0; i < 250 + k % 7; ++i) points.emplace_back(u(rng), u(rng), 0);
+    log.add(-0.05 + 0.01 * k, points);  // scans before 0 and after 2.5 s have no pose
+  }
+  Pose a, b;
+  b.stamp = 2.5;
+  b.t_G_C = {3, -1, 0.5};
+  b.q_G_C = Eigen::Quaterniond(Eigen::AngleAxisd(0.7, Eigen::Vector3d(1, -2, 3).normalized()));
+  const Trajectory trajectory({a, b});
+  const Calibration calib{0.1, -0.2, 0.3, 0.05, -0.1, 0.2, 1.3, 0};
+  WorldCloud cloud;
+  project(log, trajectory, calib, pose_covariance(0.01, 0.002), &cloud);
+  WorldCloud expected;
+  for (std::size_t k = 0; k < log.num_scans(); ++k) {
+    Eigen::Quaterniond q_k;
+    Eigen::Vector3d t_k;
+    if (!trajectory.interpolate(log.stamps[k], &q_k, &t_k)) continue;
+    for (std::size_t n = log.scan_begin[k]; n < log.scan_begin[k + 1]; ++n) {
+      const Eigen::Vector3d q = calib.R_C_L() * log.points_L[n] + calib.t_C_L();
+      expected.p_G.push_back(calib.scale * t_k + q_k.toRotationMatrix() * q);
+      expected.scan.push_back(static_cast<std::uint32_t>(k));
+    }
+  }
+  ASSERT_GT(expected.p_G.size(), 60000u);
+  EXPECT_EQ(cloud.scans_dropped, 50u);
+  EXPECT_EQ(cloud.scans_used, 250u);
+  ASSERT_EQ(cloud.size(), expected.p_G.size());
+  EXPECT_EQ(cloud.scan, expected.scan);
+  double worst = 0;
+  for (std::size_t i = 0; i < cloud.size(); ++i) {
+    worst = std::max(worst, (cloud.p_G[i] - expected.p_G[i]).norm());
+  }
+  EXPECT_LT(worst, 1e-12);
+  EXPECT_FALSE(cloud.zero_covariance);
+  EXPECT_GT(cloud.cov.back()[0], 0);
+  project(log, trajectory, calib, Matrix6d::Zero(), &cloud);
+  EXPECT_TRUE(cloud.zero_covariance);
+}

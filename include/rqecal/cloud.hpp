@@ -25,6 +25,9 @@ struct WorldCloud {
   std::vector<std::uint32_t> scan;   // index of the point's scan in the LidarLog
   std::size_t scans_used = 0;
   std::size_t scans_dropped = 0;  // scans whose stamp + time offset lies outside the poses
+  // Set by project() when it wrote every covariance as zero (no pose or range noise); false says
+  // nothing, and a reader that needs to know scans cov.
+  bool zero_covariance = false;
 
   std::size_t size() const { return p_G.size(); }
   // Throws rqecal::Error unless p_G, cov and scan have the same length.
