@@ -73,8 +73,8 @@ inline void add_terms(const Points* pts, Lanes* acc, const REALV d2, const LONGV
 // (2 reach + 1)^2 rows (dz, dy in -reach..reach, dz major) as point ranges [begin, end), each row
 // the cells cx - reach .. cx + reach. With a skin, the grid is kept while no point has moved
 // more than `move` (half the skin) since it was built: cells, rows and the x order are those of
-// the build positions (x0, ascending in each row), h = r + skin, and every bound below widens
-// by `move`.
+// the build positions (x0, ascending in each row), h = (r + skin) / reach, and every bound
+// widens by `move`.
 typedef struct {
   REAL lo_y, lo_z, h, move;
   int reach;

@@ -155,9 +155,10 @@ std::shared_ptr<Runtime> runtime_for(const cl::Device& device, int work_group_si
   return rt;
 }
 
-// Points sorted by the cell of a uniform grid with cell edge h = radius, as rqe_grid.cl reads
-// them: coordinates and covariances as blocks of `stride` (structure of arrays, padded by one
-// vector). Cell (cx, cy, cz) spans [lo + (c - reach) h, lo + (c - reach + 1) h) per axis.
+// Points sorted by the cell of a uniform grid with cell edge h = (radius + skin) / reach, as
+// rqe_grid.cl reads them: coordinates and covariances as blocks of `stride` (structure of
+// arrays, padded by one vector). Cell (cx, cy, cz) spans [lo + (c - reach) h,
+// lo + (c - reach + 1) h) per axis.
 struct CellGrid {
   static constexpr int kKeyBits = 21;  // per axis, as KEY_BITS in rqe_grid.cl
   struct Entry {
