@@ -582,6 +582,9 @@ TEST(OpenCl, DeviceIsFoundAndKernelsBuild) {
   bad.device = "";
   bad.work_group_size = 100;
   EXPECT_THROW(make_opencl_backend(bad), Error);
+  bad.work_group_size = 128;
+  bad.grid_cell_reach = 3;
+  EXPECT_THROW(make_opencl_backend(bad), Error);
 }
 
 TEST(Radius, DerivedFromTheLargestKernelStdDeviation) {
