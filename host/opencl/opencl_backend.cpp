@@ -260,8 +260,12 @@ struct CellGrid {
     isotropic = cloud.zero_covariance ||
                 std::all_of(cloud.cov.begin(), cloud.cov.end(),
                             [](const SymMat3& c) { return c == SymMat3{0, 0, 0, 0, 0, 0}; });
-    p.assign(3 * stride, 0.0);
-    cov.assign(isotropic ? 0 : 6 * stride, 0.0);
+    // Only the points are written below; the padding after each block stays zero.
+    const auto resize_zeroed = [](std::vector<double>* v, std::size_t size) {
+      if (v->size() != size) v->assign(size, 0.0);
+    };
+    resize_zeroed(&p, 3 * stride);
+    resize_zeroed(&cov, isotropic ? 0 : 6 * stride);
     in_two_halves(order.size(), kParallelRefresh, [&](std::size_t begin, std::size_t end) {
       for (std::size_t n = begin; n < end; ++n) {
         const std::uint32_t i = order[n].point;
