@@ -47,7 +47,7 @@ int main(int argc, char** argv) {
   double range_noise = 0.05;
   std::string seed_list;
   std::uint32_t noise_seed = 0;
-  int restarts = CalibrateOptions{}.restarts;
+  int restarts = CalibrateOptions{}.restarts, coarse_restarts = -1;
   app.add_option("--envs", envs, "Environments, comma-separated")->capture_default_str();
   app.add_option("--seeds", seeds, "Trajectories per environment (seeds 1..N)")
       ->capture_default_str();
@@ -89,6 +89,9 @@ int main(int argc, char** argv) {
                  "Further search rounds from the best point in each stage (rqecal --restarts)")
       ->capture_default_str()
       ->check(CLI::NonNegativeNumber);
+  app.add_option("--coarse-restarts", coarse_restarts,
+                 "Restarts in the coarse stages only (-1: as --restarts)")
+      ->capture_default_str();
   app.add_option("--out", out, "Output prefix (writes <out>.csv and <out>.md)")->required();
   CLI11_PARSE(app, argc, argv);
   std::array<double, 7> bounds;
@@ -168,6 +171,9 @@ int main(int argc, char** argv) {
       options.restarts = restarts;
       std::vector<KernelStage> stages;
       if (schedule == "auto") stages = default_coarse_stages(sigma, radius);
+      for (KernelStage& stage : stages) {
+        if (coarse_restarts >= 0) stage.restarts = coarse_restarts;
+      }
       stages.push_back({sigma, radius});
       CalibrationReport r;
       try {

@@ -274,6 +274,7 @@ CalibrationReport calibrate_coarse_to_fine(
     }
     CalibrateOptions this_stage = stage_options;
     if (stages[s].xtol > 0) this_stage.xtol = stages[s].xtol;
+    if (stages[s].restarts >= 0) this_stage.restarts = stages[s].restarts;
     auto free = this_stage.free;
     for (int p = 0; p < kNumParams; ++p) free[p] = free[p] && !stages[s].hold[p];
     if (std::count(free.begin(), free.end(), true) > 0) this_stage.free = free;

@@ -130,6 +130,21 @@ TEST(Calibrate, CoarseToFineAddsUpItsStages) {
   EXPECT_THROW(calibrate_coarse_to_fine(scans, poses, cost_options, {}, options, backend), Error);
 }
 
+TEST(Calibrate, AStageMayHoldItsOwnRestarts) {
+  const ShortLog s = short_log(3);
+  const auto& [log, scans, poses] = s;
+  CalibrateOptions options;
+  options.initial = start_from(log.truth);
+  options.max_evaluations = 200;
+  options.restarts = 2;
+  KernelStage once{0.05, 0.15};
+  once.restarts = 0;
+  const CalibrationReport r = calibrate_coarse_to_fine(scans, poses, CostOptions{}, {once}, options,
+                                                       [] { return make_opencl_backend(); });
+  EXPECT_EQ(r.rounds, 1);
+  EXPECT_LT(r.evaluations, options.max_evaluations);  // ended on its tolerance, in one round
+}
+
 TEST(Calibrate, StartOnTheBoxFaceIsAccepted) {
   const ShortLog s = short_log(1);
   const auto& [log, scans, poses] = s;

@@ -55,11 +55,11 @@ struct CalibrationReport {
   CostEvaluation final_evaluation;
   int evaluations = 0;
   int rounds = 0;
-  double seconds = 0;          // the whole search
-  double seconds_in_cost = 0;  // inside cost evaluations
-  std::string termination;     // NLopt's reason for the last round's end
-  bool converged = false;      // ended on a tolerance rather than a limit or a failure
-  double radius = 0;           // m, the (last) cost's neighbour radius
+  double seconds = 0;                  // the whole search
+  double seconds_in_cost = 0;          // inside cost evaluations
+  std::string termination;             // NLopt's reason for the last round's end
+  bool converged = false;              // ended on a tolerance rather than a limit or a failure
+  double radius = 0;                   // m, the (last) cost's neighbour radius
   std::size_t neighbour_searches = 0;  // by the (last) cost: grid builds or pair-list searches
 
   std::string BriefReport() const;
@@ -80,7 +80,8 @@ struct KernelStage {
   // Parameters the stage keeps where it starts (when others stay free); the default coarse stages
   // hold z, which wide kernels let drift along a z-pitch valley (docs/cost.md).
   std::array<bool, kNumParams> hold{};
-  double skin = -1;  // m, the stage's neighbour skin; < 0: CostFunction::set_default_skin
+  double skin = -1;   // m, the stage's neighbour skin; < 0: CostFunction::set_default_skin
+  int restarts = -1;  // the stage's CalibrateOptions::restarts; < 0 keeps the caller's
 };
 
 // The default coarse stages in front of a search with kernel sigma and radius (0: derived):
