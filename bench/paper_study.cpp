@@ -90,7 +90,7 @@ int main(int argc, char** argv) {
       ->capture_default_str()
       ->check(CLI::NonNegativeNumber);
   app.add_option("--coarse-restarts", coarse_restarts,
-                 "Restarts in the coarse stages only (-1: as --restarts)")
+                 "Restarts in the coarse stages (-1: the schedule's own, 0; as rqecal calibrate)")
       ->capture_default_str();
   app.add_option("--out", out, "Output prefix (writes <out>.csv and <out>.md)")->required();
   CLI11_PARSE(app, argc, argv);
