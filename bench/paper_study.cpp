@@ -171,8 +171,8 @@ int main(int argc, char** argv) {
       options.restarts = restarts;
       std::vector<KernelStage> stages;
       if (schedule == "auto") stages = default_coarse_stages(sigma, radius);
-      for (KernelStage& stage : stages) {
-        if (coarse_restarts >= 0) stage.restarts = coarse_restarts;
+      if (coarse_restarts >= 0) {
+        for (KernelStage& stage : stages) stage.restarts = coarse_restarts;
       }
       stages.push_back({sigma, radius});
       CalibrationReport r;

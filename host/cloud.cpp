@@ -4,12 +4,6 @@
 #include "rqecal/error.hpp"
 
 namespace rqecal {
-namespace {
-
-// Clouds smaller than this are projected on one thread: a thread's start costs more there.
-constexpr std::size_t kParallelProjection = 50000;
-
-}  // namespace
 
 void WorldCloud::check_consistent() const {
   if (cov.size() != p_G.size() || scan.size() != p_G.size()) {
@@ -110,7 +104,7 @@ void project(const LidarLog& log, const Trajectory& trajectory, const Calibratio
     }
   };
   // Halves of the scans: about as many points each.
-  in_two_halves(poses.size(), points < kParallelProjection ? poses.size() + 1 : 0, fill);
+  in_two_halves(poses.size(), points >= kParallelPoints, fill);
 }
 
 }  // namespace rqecal

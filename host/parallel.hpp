@@ -7,11 +7,14 @@
 
 namespace rqecal {
 
-// Calls work(begin, end) for [0, middle) on a second thread and [middle, n) on this one; below
-// `min_parallel` items, once for [0, n) (a thread's start costs more there).
+// Clouds of fewer points than this are handled on one thread: a thread's start costs more there.
+constexpr std::size_t kParallelPoints = 50000;
+
+// Calls work(begin, end) for [0, middle) on a second thread and [middle, n) on this one, or once
+// for [0, n) unless `parallel`.
 template <typename Work>
-void in_two_halves(std::size_t n, std::size_t min_parallel, const Work& work) {
-  if (n < min_parallel) {
+void in_two_halves(std::size_t n, bool parallel, const Work& work) {
+  if (!parallel) {
     work(std::size_t{0}, n);
     return;
   }

@@ -58,6 +58,15 @@ Calibration start_from(const Calibration& truth) {
   return c;
 }
 
+// A search from start_from(truth) with at most `max_evaluations` and `restarts` further rounds.
+CalibrateOptions search_from_start(const SimLog& log, int max_evaluations, int restarts) {
+  CalibrateOptions options;
+  options.initial = start_from(log.truth);
+  options.max_evaluations = max_evaluations;
+  options.restarts = restarts;
+  return options;
+}
+
 struct Outcome {
   CalibrationReport report;
   double truth_cost;
@@ -115,10 +124,7 @@ TEST(Calibrate, MeanCostSearchEndsNearerTheTruth) {
 TEST(Calibrate, CoarseToFineAddsUpItsStages) {
   const ShortLog s = short_log(3);
   const auto& [log, scans, poses] = s;
-  CalibrateOptions options;
-  options.initial = start_from(log.truth);
-  options.max_evaluations = 60;
-  options.restarts = 0;
+  const CalibrateOptions options = search_from_start(log, 60, 0);
   const CostOptions cost_options;
   const auto backend = [] { return make_opencl_backend(); };
   const CalibrationReport r = calibrate_coarse_to_fine(
@@ -133,10 +139,7 @@ TEST(Calibrate, CoarseToFineAddsUpItsStages) {
 TEST(Calibrate, AStageMayHoldItsOwnRestarts) {
   const ShortLog s = short_log(3);
   const auto& [log, scans, poses] = s;
-  CalibrateOptions options;
-  options.initial = start_from(log.truth);
-  options.max_evaluations = 200;
-  options.restarts = 2;
+  const CalibrateOptions options = search_from_start(log, 200, 2);
   KernelStage once{0.05, 0.15};
   once.restarts = 0;
   const CalibrationReport r = calibrate_coarse_to_fine(scans, poses, CostOptions{}, {once}, options,

@@ -29,8 +29,6 @@ constexpr int kVectorWidth = 8;
 // rqe_sum.cl); a point may have fewer than kMaxPartners partners (MAX_PARTNERS).
 constexpr int kFixBits = 40;
 constexpr std::uint64_t kMaxPartners = 1u << 19;
-// Clouds from this size refresh the grid's copy of the points on two host threads.
-constexpr std::size_t kParallelRefresh = 50000;
 
 const char* cl_error_name(cl_int code) {
   switch (code) {
@@ -266,15 +264,16 @@ struct CellGrid {
     };
     resize_zeroed(&p, 3 * stride);
     resize_zeroed(&cov, isotropic ? 0 : 6 * stride);
-    in_two_halves(order.size(), kParallelRefresh, [&](std::size_t begin, std::size_t end) {
-      for (std::size_t n = begin; n < end; ++n) {
-        const std::uint32_t i = order[n].point;
-        for (int a = 0; a < 3; ++a) p[a * stride + n] = cloud.p_G[i][a];
-        if (!isotropic) {
-          for (int a = 0; a < 6; ++a) cov[a * stride + n] = cloud.cov[i][a];
-        }
-      }
-    });
+    in_two_halves(order.size(), order.size() >= kParallelPoints,
+                  [&](std::size_t begin, std::size_t end) {
+                    for (std::size_t n = begin; n < end; ++n) {
+                      const std::uint32_t i = order[n].point;
+                      for (int a = 0; a < 3; ++a) p[a * stride + n] = cloud.p_G[i][a];
+                      if (!isotropic) {
+                        for (int a = 0; a < 6; ++a) cov[a * stride + n] = cloud.cov[i][a];
+                      }
+                    }
+                  });
   }
 
   // On crowded clouds cells of r / 2 (25 rows of 5 cells) test fewer candidates than cells of r
