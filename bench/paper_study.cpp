@@ -48,6 +48,7 @@ int main(int argc, char** argv) {
   std::string seed_list;
   std::uint32_t noise_seed = 0;
   int restarts = CalibrateOptions{}.restarts, coarse_restarts = -1;
+  std::size_t coarse_stride_factor = 1;
   app.add_option("--envs", envs, "Environments, comma-separated")->capture_default_str();
   app.add_option("--seeds", seeds, "Trajectories per environment (seeds 1..N)")
       ->capture_default_str();
@@ -92,6 +93,10 @@ int main(int argc, char** argv) {
   app.add_option("--coarse-restarts", coarse_restarts,
                  "Restarts in the coarse stages (-1: the schedule's own, 0; as rqecal calibrate)")
       ->capture_default_str();
+  app.add_option("--coarse-stride-factor", coarse_stride_factor,
+                 "Multiply the coarse stages' return strides by this (1: as rqecal calibrate)")
+      ->capture_default_str()
+      ->check(CLI::PositiveNumber);
   app.add_option("--out", out, "Output prefix (writes <out>.csv and <out>.md)")->required();
   CLI11_PARSE(app, argc, argv);
   std::array<double, 7> bounds;
@@ -174,6 +179,7 @@ int main(int argc, char** argv) {
       if (coarse_restarts >= 0) {
         for (KernelStage& stage : stages) stage.restarts = coarse_restarts;
       }
+      for (KernelStage& stage : stages) stage.stride *= coarse_stride_factor;
       stages.push_back({sigma, radius});
       CalibrationReport r;
       try {
@@ -223,13 +229,17 @@ int main(int argc, char** argv) {
       buf, sizeof buf,
       "\nEach cell: rqecal mean (std) / the paper's mean absolute error. %s cost, %s "
       "cutoff, schedule %s, sigma %.3g m, %s, %d seeds, %.0f s logs, %.2f° beams, pose "
-      "noise %.3g m / %.3g°%s, pose smoothing %.2f s, range smoothing %.3g°, thinning %zu; "
+      "noise %.3g m / %.3g°%s, pose smoothing %.2f s, range smoothing %.3g°, thinning %zu%s; "
       "%.0f s in all.\n",
       cost.c_str(), cutoff.c_str(), schedule.c_str(), sigma,
       fix_scale ? "scale held (6-DoF)" : "all seven parameters", static_cast<int>(seed_ids.size()),
       duration, beam_deg, noise_pos, noise_rot_deg,
       noise_seed != 0 ? (" (noise seed " + std::to_string(noise_seed) + ")").c_str() : "", smooth,
-      smooth_ranges_deg, thin, total_seconds);
+      smooth_ranges_deg, thin,
+      coarse_stride_factor != 1
+          ? (", coarse strides x" + std::to_string(coarse_stride_factor)).c_str()
+          : "",
+      total_seconds);
   md += buf;
   write_text_file(out + ".csv", csv);
   write_text_file(out + ".md", md);

@@ -354,7 +354,8 @@ void add_calibrate_command(CLI::App& app) {
                   "Coarse kernels searched first, each from the previous result: "
                   "sigma:radius[:stride],... in m, e.g. 0.2:0.6:4,0.1:0.3:2 (then "
                   "--sigma/--radius); stride k keeps every k-th return of each scan. auto: 4x "
-                  "and 2x --sigma on every 4th and 2nd return; none: --sigma only")
+                  "and 2x --sigma on every 8th and 4th of the returns --thin leaves; none: "
+                  "--sigma only")
       ->capture_default_str();
   cmd->add_flag("--quiet", a->quiet, "No progress on stderr");
   cmd->callback([=] {
