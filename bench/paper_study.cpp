@@ -66,7 +66,7 @@ int main(int argc, char** argv) {
   app.add_option("--schedule", schedule, "auto (coarse stages first, as rqecal calibrate) or none")
       ->capture_default_str();
   app.add_option("--sigma", sigma, "Kernel standard deviation, m")->capture_default_str();
-  app.add_option("--radius", radius, "Neighbour radius, m (0: 3 sqrt(2) sigma)")
+  app.add_option("--radius", radius, "Neighbour radius, m (0: as rqecal calibrate)")
       ->capture_default_str();
   app.add_option("--smooth-ranges-deg", smooth_ranges_deg,
                  "Range smoothing half-window, degrees (0: off; default as rqecal calibrate)")
@@ -175,7 +175,7 @@ int main(int argc, char** argv) {
       options.free[kScale] = !fix_scale;
       options.restarts = restarts;
       std::vector<KernelStage> stages;
-      if (schedule == "auto") stages = default_coarse_stages(sigma, radius);
+      if (schedule == "auto") stages = default_coarse_stages(cost_options);
       if (coarse_restarts >= 0) {
         for (KernelStage& stage : stages) stage.restarts = coarse_restarts;
       }
@@ -228,10 +228,11 @@ int main(int argc, char** argv) {
   std::snprintf(
       buf, sizeof buf,
       "\nEach cell: rqecal mean (std) / the paper's mean absolute error. %s cost, %s "
-      "cutoff, schedule %s, sigma %.3g m, %s, %d seeds, %.0f s logs, %.2f° beams, pose "
+      "cutoff, schedule %s, sigma %.3g m%s, %s, %d seeds, %.0f s logs, %.2f° beams, pose "
       "noise %.3g m / %.3g°%s, pose smoothing %.2f s, range smoothing %.3g°, thinning %zu%s; "
       "%.0f s in all.\n",
       cost.c_str(), cutoff.c_str(), schedule.c_str(), sigma,
+      radius > 0 ? (", radius " + std::to_string(radius) + " m").c_str() : "",
       fix_scale ? "scale held (6-DoF)" : "all seven parameters", static_cast<int>(seed_ids.size()),
       duration, beam_deg, noise_pos, noise_rot_deg,
       noise_seed != 0 ? (" (noise seed " + std::to_string(noise_seed) + ")").c_str() : "", smooth,

@@ -2,7 +2,7 @@
 # The paper's single-parameter figure on each of its environments: `rqecal sweep` about the truth
 # of a simulated log (the paper's sensor and noise, 20 s), and where each parameter's cost is
 # lowest, refined by a parabola through the lowest sample and its two neighbours.
-# Usage: bench/sweep_minima.sh OUT_DIR [seed=1] [duration_s=20] [thin=4]
+# Usage: bench/sweep_minima.sh OUT_DIR [seed=1] [duration_s=20] [thin=4] [rqecal sweep flags...]
 #   writes OUT_DIR/<env>.png and OUT_DIR/<env>.csv, prints a Markdown table (needs python3).
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -10,6 +10,7 @@ out=${1:?usage: bench/sweep_minima.sh OUT_DIR [seed] [duration_s] [thin]}
 seed=${2:-1}
 duration=${3:-20}
 thin=${4:-4}
+shift $(($# < 4 ? $# : 4))
 mkdir -p "$out"
 dir=$(mktemp -d)
 trap 'rm -rf "$dir"' EXIT
@@ -26,7 +27,7 @@ print(",".join(str(c[k]) for k in ("x", "y", "z")) + "," +
 ' "$dir/$env/truth.json")
   build/rqecal sweep --poses "$dir/$env/poses.txt" --scans "$dir/$env/scans.txt" \
     --calib "$truth" --thin "$thin" --steps 21 --span-translation 0.05 --span-rotation-deg 2 \
-    --span-scale 0.05 --out "$dir/$env/sweep" >/dev/null
+    --span-scale 0.05 --out "$dir/$env/sweep" "$@" >/dev/null
   cp "$dir/$env/sweep/sweep.png" "$out/$env.png"
   cp "$dir/$env/sweep/sweep.csv" "$out/$env.csv"
   python3 - "$env" "$out/$env.csv" <<'EOF'
