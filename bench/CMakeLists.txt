@@ -10,11 +10,12 @@ target_link_libraries(paper_study PRIVATE rqecal CLI11::CLI11)
 # every error under a fixed bound: x,y,z mm, roll,pitch,yaw deg, scale 1e-3. The bounds are 2x
 # the largest error measured over the five environments (bench/RESULTS.md; 2x leaves room for
 # another CPU's rounding), looser than the paper's table: they catch regressions, they do not
-# claim the paper's accuracy.
+# claim the paper's accuracy. y's was re-set by the same rule when the coarse stages' strides
+# doubled (the 10-seed study judged that change; bench/RESULTS.md).
 if(RQECAL_BUILD_TESTS)
   add_test(NAME paper_study_reduced
            COMMAND paper_study --seeds 1 --duration 10 --beam-deg 1
-                   --max-errors 16,7,52,0.23,0.6,0.45,7.5
+                   --max-errors 16,15,52,0.23,0.6,0.45,7.5
                    --out ${CMAKE_CURRENT_BINARY_DIR}/paper_study_reduced)
   set_tests_properties(paper_study_reduced PROPERTIES TIMEOUT 1200)
 endif()

@@ -245,10 +245,8 @@ CalibrationReport calibrate(CostFunction& cost, const CalibrateOptions& options)
 
 namespace rqecal {
 
-std::vector<KernelStage> default_coarse_stages(const CostOptions& last) {
-  const double sigma = last.sigma;
-  const double r =
-      last.radius > 0 ? last.radius : last.radius_stddevs_or_default() * std::sqrt(2.0) * sigma;
+std::vector<KernelStage> default_coarse_stages(double sigma, double radius) {
+  const double r = radius > 0 ? radius : 3 * std::sqrt(2.0) * sigma;
   std::vector<KernelStage> stages = {{4 * sigma, 4 * r, 8, 0.05}, {2 * sigma, 2 * r, 4, 0.05}};
   for (KernelStage& stage : stages) {
     stage.hold[kZ] = true;

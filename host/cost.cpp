@@ -34,8 +34,8 @@ bool CostOptions::IsValid(std::string* why) const {
   };
   if (!(sigma > 0) || !std::isfinite(sigma)) return bad("sigma must be positive");
   if (!(radius >= 0) || !std::isfinite(radius)) return bad("radius must be positive (or 0: auto)");
-  if (!(radius_stddevs >= 0) || !std::isfinite(radius_stddevs)) {
-    return bad("radius_stddevs must be positive (or 0: auto)");
+  if (!(radius_stddevs > 0) || !std::isfinite(radius_stddevs)) {
+    return bad("radius_stddevs must be positive");
   }
   if (!(pose_sigma_pos >= 0) || !std::isfinite(pose_sigma_pos)) {
     return bad("pose_sigma_pos must not be negative");
@@ -96,7 +96,7 @@ double CostFunction::resolve_radius(const Calibration& reference) {
     for (const SymMat3& c : cloud_.cov) lambda = std::max(lambda, largest_eigenvalue(c));
   }
   const double s2 = options_.sigma * options_.sigma;
-  return radius_ = options_.radius_stddevs_or_default() * std::sqrt(2 * s2 + 2 * lambda);
+  return radius_ = options_.radius_stddevs * std::sqrt(2 * s2 + 2 * lambda);
 }
 
 void CostFunction::set_default_skin(const Calibration& reference) {

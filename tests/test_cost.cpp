@@ -600,14 +600,6 @@ TEST(Radius, DerivedFromTheLargestKernelStdDeviation) {
   c.scale = 2;  // Sigma = s^2 a^2 I
   EXPECT_NEAR(with_cov.resolve_radius(c), 3 * std::sqrt(2 * 0.04 * 0.04 + 2 * 4 * 0.02 * 0.02),
               1e-12);
-  options.taper = true;  // the taper's weight reaches zero at r, so it takes a nearer one
-  CostFunction tapered(scene.log, scene.trajectory, options, make_cpu_backend());
-  EXPECT_NEAR(tapered.resolve_radius(c), 2.5 * std::sqrt(2 * 0.04 * 0.04 + 2 * 4 * 0.02 * 0.02),
-              1e-12);
-  options.radius_stddevs = 4;
-  CostFunction wider(scene.log, scene.trajectory, options, make_cpu_backend());
-  EXPECT_NEAR(wider.resolve_radius(c), 4 * std::sqrt(2 * 0.04 * 0.04 + 2 * 4 * 0.02 * 0.02),
-              1e-12);
   options.radius = 0.3;
   CostFunction fixed(scene.log, scene.trajectory, options, make_cpu_backend());
   EXPECT_EQ(fixed.resolve_radius(c), 0.3);

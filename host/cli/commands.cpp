@@ -143,8 +143,8 @@ struct CostFlags {
     cmd->add_option("--sigma", options.sigma, "Kernel standard deviation, m")
         ->capture_default_str();
     cmd->add_option("--radius", options.radius,
-                    "Neighbour radius, m (default: 3 x, with the taper 2.5 x, the largest "
-                    "standard deviation of a pair kernel, sqrt(2 sigma^2 + 2 max lambda(Sigma_i)))");
+                    "Neighbour radius, m (default: 3 x the largest standard deviation of a pair "
+                    "kernel, sqrt(2 sigma^2 + 2 max lambda(Sigma_i)))");
     cmd->add_option("--pose-sigma-pos", options.pose_sigma_pos,
                     "Pose position standard deviation, egomotion units")
         ->capture_default_str();
@@ -384,13 +384,13 @@ void add_calibrate_command(CLI::App& app) {
     std::string why;
     if (!options.IsValid(&why)) throw Error(why);
     if (!a->out.empty()) check_writable(a->out);  // fail now, not after the search
-    const CostOptions cost_options = flags->cost_options();
     std::vector<KernelStage> stages;
     if (a->schedule == "auto") {
-      stages = default_coarse_stages(cost_options);
+      stages = default_coarse_stages(flags->options.sigma, flags->options.radius);
     } else if (a->schedule != "none" && !a->schedule.empty()) {
       for (const std::string& item : split_list(a->schedule)) stages.push_back(parse_stage(item));
     }
+    const CostOptions cost_options = flags->cost_options();
     const Trajectory trajectory = flags->load_poses();
     std::size_t thin_used = 1;
     const LidarLog log = flags->load_lidar(&thin_used);

@@ -84,12 +84,12 @@ struct KernelStage {
   int restarts = -1;  // the stage's CalibrateOptions::restarts; < 0 keeps the caller's
 };
 
-// The default coarse stages in front of a search with the cost options `last` (its sigma and
-// radius; a radius of 0 is derived without pose covariance): 4x and 2x wider kernels on every 8th and 4th return, z held, each stopped at a coarser tolerance
+// The default coarse stages in front of a search with kernel sigma and radius (0: derived):
+// 4x and 2x wider kernels on every 8th and 4th return, z held, each stopped at a coarser tolerance
 // (1 mm, 0.1 deg, 0.05 % at the default steps) and without restarts, since the next stage refines
 // it (the restarts there cost 18 % of the study's evaluations, and every 4th and 2nd return 45 %
 // more time, for no accuracy: bench/RESULTS.md).
-std::vector<KernelStage> default_coarse_stages(const CostOptions& last);
+std::vector<KernelStage> default_coarse_stages(double sigma, double radius);
 
 // A search per stage, each from the previous stage's result and inside the box around
 // options.initial (so a coarse stage cannot walk the later ones away); `cost_options` gives

@@ -31,9 +31,7 @@ struct CostOptions {
   std::uint32_t min_scan_gap = 20;  // mean: pairs from scans at least this many scans apart
   double sigma = 0.05;              // isotropic kernel standard deviation, m
   double radius = 0;                // neighbour radius r, m; 0 derives it (below)
-  // Derived r = radius_stddevs * the largest pair-kernel std deviation; 0: 3 with the hard
-  // cutoff (the paper's), 2.5 with the taper (bench/RESULTS.md).
-  double radius_stddevs = 0;
+  double radius_stddevs = 3;  // derived r = radius_stddevs * largest pair-kernel std deviation
   double pose_sigma_pos = 0;  // pose position std deviation, egomotion units
   double pose_sigma_rot = 0;  // pose rotation std deviation, radians
   double range_sigma = 0;     // lidar range noise std deviation, m, added along each beam
@@ -44,9 +42,6 @@ struct CostOptions {
   // device with a uniform grid; false, or a backend that cannot, uses the host's FLANN pair list.
   bool device_grid = true;
   bool IsValid(std::string* why) const;
-  double radius_stddevs_or_default() const {
-    return radius_stddevs > 0 ? radius_stddevs : taper ? 2.5 : 3;
-  }
 };
 
 struct CostEvaluation {
