@@ -66,7 +66,8 @@ int main(int argc, char** argv) {
   app.add_option("--schedule", schedule, "auto (coarse stages first, as rqecal calibrate) or none")
       ->capture_default_str();
   app.add_option("--sigma", sigma, "Kernel standard deviation, m")->capture_default_str();
-  app.add_option("--radius", radius, "Neighbour radius, m (0: 3 sqrt(2) sigma, as rqecal calibrate)")
+  app.add_option("--radius", radius,
+                 "Neighbour radius, m (0: 3 sqrt(2) sigma, as rqecal calibrate)")
       ->capture_default_str();
   app.add_option("--smooth-ranges-deg", smooth_ranges_deg,
                  "Range smoothing half-window, degrees (0: off; default as rqecal calibrate)")

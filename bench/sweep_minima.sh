@@ -6,7 +6,7 @@
 #   writes OUT_DIR/<env>.png and OUT_DIR/<env>.csv, prints a Markdown table (needs python3).
 set -euo pipefail
 cd "$(dirname "$0")/.."
-out=${1:?usage: bench/sweep_minima.sh OUT_DIR [seed] [duration_s] [thin]}
+out=${1:?usage: bench/sweep_minima.sh OUT_DIR [seed] [duration_s] [thin] [rqecal sweep flags...]}
 seed=${2:-1}
 duration=${3:-20}
 thin=${4:-4}
