@@ -468,8 +468,8 @@ void add_calibrate_command(CLI::App& app) {
         c.x, c.y, c.z, rad2deg(c.roll), rad2deg(c.pitch), rad2deg(c.yaw), c.scale, c.time_offset,
         r.BriefReport().c_str(), r.final_evaluation.points,
         static_cast<unsigned long long>(r.final_evaluation.pairs), radius,
-        r.final_evaluation.scans_used, r.final_evaluation.scans_dropped,
-        backend->name().c_str(), backend->device().c_str());
+        r.final_evaluation.scans_used, r.final_evaluation.scans_dropped, backend->name().c_str(),
+        backend->device().c_str());
     if (thin_used > 1) {
       std::printf("thinned: 1 return in %zu of each scan (--thin 1 keeps all)\n", thin_used);
     }
