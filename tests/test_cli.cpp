@@ -70,7 +70,7 @@ TEST(Cli, ThinKeepsEveryKthReturn) {
   const CliRun all = run(base), half = run(base + " --thin 2");
   ASSERT_EQ(all.code, 0) << all.output;
   ASSERT_EQ(half.code, 0) << half.output;
-  EXPECT_NE(all.output.find("\"points\": 38"), std::string::npos) << all.output;  // 2 x 19
+  EXPECT_NE(all.output.find("\"points\": 38"), std::string::npos) << all.output;    // 2 x 19
   EXPECT_NE(half.output.find("\"points\": 20"), std::string::npos) << half.output;  // 2 x 10
   EXPECT_NE(run(base + " --thin auto").output.find("\"points\": 38"), std::string::npos);
   for (const char* bad : {"0", "2.5", "-1", "x"}) {
