@@ -177,10 +177,10 @@ int main(int argc, char** argv) {
       options.restarts = restarts;
       std::vector<KernelStage> stages;
       if (schedule == "auto") stages = default_coarse_stages(sigma, radius);
-      if (coarse_restarts >= 0) {
-        for (KernelStage& stage : stages) stage.restarts = coarse_restarts;
+      for (KernelStage& stage : stages) {
+        if (coarse_restarts >= 0) stage.restarts = coarse_restarts;
+        stage.stride *= coarse_stride_factor;
       }
-      for (KernelStage& stage : stages) stage.stride *= coarse_stride_factor;
       stages.push_back({sigma, radius});
       CalibrationReport r;
       try {
@@ -226,22 +226,25 @@ int main(int argc, char** argv) {
     std::snprintf(buf, sizeof buf, " %.0f |\n", env_seconds / runs.size());
     md += row + buf;
   }
+  // Options named only where they differ from the study's defaults.
+  const auto unless = [](bool is_default, const std::string& text) {
+    return is_default ? std::string() : text;
+  };
+  const std::string radius_note = unless(radius == 0, ", radius " + std::to_string(radius) + " m");
+  const std::string noise_seed_note =
+      unless(noise_seed == 0, " (noise seed " + std::to_string(noise_seed) + ")");
+  const std::string stride_note = unless(
+      coarse_stride_factor == 1, ", coarse strides x" + std::to_string(coarse_stride_factor));
   std::snprintf(
       buf, sizeof buf,
       "\nEach cell: rqecal mean (std) / the paper's mean absolute error. %s cost, %s "
       "cutoff, schedule %s, sigma %.3g m%s, %s, %d seeds, %.0f s logs, %.2f° beams, pose "
       "noise %.3g m / %.3g°%s, pose smoothing %.2f s, range smoothing %.3g°, thinning %zu%s; "
       "%.0f s in all.\n",
-      cost.c_str(), cutoff.c_str(), schedule.c_str(), sigma,
-      radius > 0 ? (", radius " + std::to_string(radius) + " m").c_str() : "",
+      cost.c_str(), cutoff.c_str(), schedule.c_str(), sigma, radius_note.c_str(),
       fix_scale ? "scale held (6-DoF)" : "all seven parameters", static_cast<int>(seed_ids.size()),
-      duration, beam_deg, noise_pos, noise_rot_deg,
-      noise_seed != 0 ? (" (noise seed " + std::to_string(noise_seed) + ")").c_str() : "", smooth,
-      smooth_ranges_deg, thin,
-      coarse_stride_factor != 1
-          ? (", coarse strides x" + std::to_string(coarse_stride_factor)).c_str()
-          : "",
-      total_seconds);
+      duration, beam_deg, noise_pos, noise_rot_deg, noise_seed_note.c_str(), smooth,
+      smooth_ranges_deg, thin, stride_note.c_str(), total_seconds);
   md += buf;
   write_text_file(out + ".csv", csv);
   write_text_file(out + ".md", md);

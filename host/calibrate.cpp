@@ -246,7 +246,8 @@ CalibrationReport calibrate(CostFunction& cost, const CalibrateOptions& options)
 namespace rqecal {
 
 std::vector<KernelStage> default_coarse_stages(double sigma, double radius) {
-  const double r = radius > 0 ? radius : 3 * std::sqrt(2.0) * sigma;
+  // The radius CostFunction derives without pose covariance.
+  const double r = radius > 0 ? radius : CostOptions{}.radius_stddevs * std::sqrt(2.0) * sigma;
   std::vector<KernelStage> stages = {{4 * sigma, 4 * r, 8, 0.05}, {2 * sigma, 2 * r, 4, 0.05}};
   for (KernelStage& stage : stages) {
     stage.hold[kZ] = true;
