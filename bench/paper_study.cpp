@@ -49,6 +49,7 @@ int main(int argc, char** argv) {
   std::uint32_t noise_seed = 0;
   int restarts = CalibrateOptions{}.restarts, coarse_restarts = -1;
   std::size_t coarse_stride_factor = 1;
+  std::string rounds_csv;
   app.add_option("--envs", envs, "Environments, comma-separated")->capture_default_str();
   app.add_option("--seeds", seeds, "Trajectories per environment (seeds 1..N)")
       ->capture_default_str();
@@ -98,6 +99,9 @@ int main(int argc, char** argv) {
                  "Multiply the coarse stages' return strides by this (1: as rqecal calibrate)")
       ->capture_default_str()
       ->check(CLI::PositiveNumber);
+  app.add_option("--rounds-csv", rounds_csv,
+                 "Also write each search round's end here: evaluations and the best result so "
+                 "far in that stage, so that fewer restarts can be judged from one run");
   app.add_option("--out", out, "Output prefix (writes <out>.csv and <out>.md)")->required();
   CLI11_PARSE(app, argc, argv);
   std::array<double, 7> bounds;
@@ -143,6 +147,9 @@ int main(int argc, char** argv) {
   std::string md =
       "| env | runs | x mm | y mm | z mm | roll ° | pitch ° | yaw ° | scale ×1e-3 | "
       "s/run |\n|---|---|---|---|---|---|---|---|---|---|\n";
+  std::string rounds =
+      "env,seed,stage,round,evaluations,x_mm,y_mm,z_mm,roll_deg,pitch_deg,yaw_deg,scale_1e3,"
+      "best_cost\n";
   std::stringstream list(envs);
   std::string env;
   char buf[512];
@@ -182,6 +189,20 @@ int main(int argc, char** argv) {
         stage.stride *= coarse_stride_factor;
       }
       stages.push_back({sigma, radius});
+      // Per (stage, round): the stage's evaluations and best point when the round ended.
+      struct RoundEnd {
+        int evaluations;
+        Calibration best;
+        double best_cost;
+      };
+      std::map<std::pair<int, int>, RoundEnd> round_ends;
+      std::map<int, Calibration> stage_best;
+      if (!rounds_csv.empty()) {
+        options.progress = [&](const CalibrationProgress& p) {
+          if (p.cost <= p.best_cost) stage_best[p.stage] = p.current;
+          round_ends[{p.stage, p.round}] = {p.evaluation, stage_best[p.stage], p.best_cost};
+        };
+      }
       CalibrationReport r;
       try {
         r = calibrate_coarse_to_fine(scans, poses, cost_options, stages, options,
@@ -189,6 +210,13 @@ int main(int argc, char** argv) {
       } catch (const std::exception& e) {
         std::fprintf(stderr, "%s seed %d: %s\n", env.c_str(), seed, e.what());
         return 1;
+      }
+      for (const auto& [key, end] : round_ends) {
+        const std::array<double, 7> d = signed_errors(end.best, log.truth);
+        std::snprintf(buf, sizeof buf, "%s,%d,%d,%d,%d,%.3f,%.3f,%.3f,%.4f,%.4f,%.4f,%.4f,%.10g\n",
+                      env.c_str(), seed, key.first, key.second, end.evaluations, d[0], d[1], d[2],
+                      d[3], d[4], d[5], d[6], end.best_cost);
+        rounds += buf;
       }
       CostFunction cost_function(scans, poses, cost_options, make_opencl_backend());
       const double truth_cost = cost_function.evaluate(log.truth).cost;
@@ -248,6 +276,7 @@ int main(int argc, char** argv) {
   md += buf;
   write_text_file(out + ".csv", csv);
   write_text_file(out + ".md", md);
+  if (!rounds_csv.empty()) write_text_file(rounds_csv, rounds);
   std::printf("%s", md.c_str());
   return over > 0 ? 1 : 0;
 }
