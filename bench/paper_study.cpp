@@ -48,6 +48,7 @@ int main(int argc, char** argv) {
   std::string seed_list;
   std::uint32_t noise_seed = 0;
   int restarts = CalibrateOptions{}.restarts, coarse_restarts = -1;
+  double xtol = CalibrateOptions{}.xtol;
   std::size_t coarse_stride_factor = 1;
   std::string rounds_csv;
   app.add_option("--envs", envs, "Environments, comma-separated")->capture_default_str();
@@ -92,6 +93,8 @@ int main(int argc, char** argv) {
                  "Further search rounds from the best point in each stage (rqecal --restarts)")
       ->capture_default_str()
       ->check(CLI::NonNegativeNumber);
+  app.add_option("--xtol", xtol, "The final stage's tolerance in initial steps (rqecal --xtol)")
+      ->capture_default_str();
   app.add_option("--coarse-restarts", coarse_restarts,
                  "Restarts in the coarse stages (-1: the schedule's own, 0; as rqecal calibrate)")
       ->capture_default_str();
@@ -182,6 +185,7 @@ int main(int argc, char** argv) {
       if (fix_scale) options.initial.scale = log.truth.scale;
       options.free[kScale] = !fix_scale;
       options.restarts = restarts;
+      options.xtol = xtol;
       std::vector<KernelStage> stages;
       if (schedule == "auto") stages = default_coarse_stages(sigma, radius);
       for (KernelStage& stage : stages) {
@@ -261,18 +265,21 @@ int main(int argc, char** argv) {
   const std::string radius_note = unless(radius == 0, ", radius " + std::to_string(radius) + " m");
   const std::string noise_seed_note =
       unless(noise_seed == 0, " (noise seed " + std::to_string(noise_seed) + ")");
+  const std::string search_note =
+      unless(restarts == CalibrateOptions{}.restarts, ", restarts " + std::to_string(restarts)) +
+      unless(xtol == CalibrateOptions{}.xtol, ", xtol " + std::to_string(xtol));
   const std::string stride_note = unless(
       coarse_stride_factor == 1, ", coarse strides x" + std::to_string(coarse_stride_factor));
   std::snprintf(
       buf, sizeof buf,
       "\nEach cell: rqecal mean (std) / the paper's mean absolute error. %s cost, %s "
       "cutoff, schedule %s, sigma %.3g m%s, %s, %d seeds, %.0f s logs, %.2f° beams, pose "
-      "noise %.3g m / %.3g°%s, pose smoothing %.2f s, range smoothing %.3g°, thinning %zu%s; "
+      "noise %.3g m / %.3g°%s, pose smoothing %.2f s, range smoothing %.3g°, thinning %zu%s%s; "
       "%.0f s in all.\n",
       cost.c_str(), cutoff.c_str(), schedule.c_str(), sigma, radius_note.c_str(),
       fix_scale ? "scale held (6-DoF)" : "all seven parameters", static_cast<int>(seed_ids.size()),
       duration, beam_deg, noise_pos, noise_rot_deg, noise_seed_note.c_str(), smooth,
-      smooth_ranges_deg, thin, stride_note.c_str(), total_seconds);
+      smooth_ranges_deg, thin, stride_note.c_str(), search_note.c_str(), total_seconds);
   md += buf;
   write_text_file(out + ".csv", csv);
   write_text_file(out + ".md", md);
