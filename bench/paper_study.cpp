@@ -31,6 +31,12 @@ std::array<double, 7> signed_errors(const Calibration& c, const Calibration& tru
           1000 * (c.scale - truth.scale)};
 }
 
+std::string format_g(double v) {
+  char text[32];
+  std::snprintf(text, sizeof text, "%g", v);
+  return text;
+}
+
 }  // namespace
 
 int main(int argc, char** argv) {
@@ -267,7 +273,7 @@ int main(int argc, char** argv) {
       unless(noise_seed == 0, " (noise seed " + std::to_string(noise_seed) + ")");
   const std::string search_note =
       unless(restarts == CalibrateOptions{}.restarts, ", restarts " + std::to_string(restarts)) +
-      unless(xtol == CalibrateOptions{}.xtol, ", xtol " + std::to_string(xtol));
+      unless(xtol == CalibrateOptions{}.xtol, ", xtol " + format_g(xtol));
   const std::string stride_note = unless(
       coarse_stride_factor == 1, ", coarse strides x" + std::to_string(coarse_stride_factor));
   std::snprintf(

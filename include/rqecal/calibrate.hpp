@@ -39,7 +39,9 @@ struct CalibrateOptions {
   double step_rotation = deg2rad(2);  // rad
   double step_scale = 0.01;           // relative
   double step_time_offset = 0.005;    // s
-  double xtol = 1e-3;  // stop when a step moves every parameter less than xtol * its step
+  // Stop when a step moves every parameter less than xtol * its step (0.2 mm, 0.02 deg, 1e-4
+  // scale): far below the errors; 1e-3 took 1.18x the evaluations for no better result.
+  double xtol = 1e-2;
   int max_evaluations = 2000;
   int restarts = 2;  // further rounds from the best point, with half the step each
   std::function<void(const CalibrationProgress&)> progress;  // called after every evaluation
