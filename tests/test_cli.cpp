@@ -186,6 +186,13 @@ TEST(Cli, UnknownOptionsAndNamesAreRejected) {
     EXPECT_NE(r.output.find("--schedule: expected sigma:radius[:stride]"), std::string::npos)
         << schedule << ": " << r.output;
   }
+  for (const char* xtol : {"0", "-0.01", "nan"}) {
+    r = run(base + "--xtol " + xtol);
+    EXPECT_NE(r.code, 0) << xtol;
+    EXPECT_LT(r.code, 128) << "crashed: " << r.output;
+    EXPECT_NE(r.output.find("xtol must be positive"), std::string::npos)
+        << xtol << ": " << r.output;
+  }
   r = run("frobnicate");
   EXPECT_NE(r.code, 0);
 }
