@@ -31,6 +31,15 @@ std::array<double, 7> signed_errors(const Calibration& c, const Calibration& tru
           1000 * (c.scale - truth.scale)};
 }
 
+// The seven error columns of both CSVs: their header and one row's values (mm, deg, 1e-3).
+constexpr const char* kErrorHeader = "x_mm,y_mm,z_mm,roll_deg,pitch_deg,yaw_deg,scale_1e3";
+std::string error_fields(const std::array<double, 7>& e) {
+  char text[160];
+  std::snprintf(text, sizeof text, "%.3f,%.3f,%.3f,%.4f,%.4f,%.4f,%.4f", e[0], e[1], e[2], e[3],
+                e[4], e[5], e[6]);
+  return text;
+}
+
 std::string format_g(double v) {
   char text[32];
   std::snprintf(text, sizeof text, "%g", v);
@@ -151,14 +160,12 @@ int main(int argc, char** argv) {
   int over = 0;
 
   std::string csv =
-      "env,seed,x_mm,y_mm,z_mm,roll_deg,pitch_deg,yaw_deg,scale_1e3,evaluations,"
-      "seconds,final_cost,truth_cost\n";
+      std::string("env,seed,") + kErrorHeader + ",evaluations,seconds,final_cost,truth_cost\n";
   std::string md =
       "| env | runs | x mm | y mm | z mm | roll ° | pitch ° | yaw ° | scale ×1e-3 | "
       "s/run |\n|---|---|---|---|---|---|---|---|---|---|\n";
   std::string rounds =
-      "env,seed,stage,round,evaluations,x_mm,y_mm,z_mm,roll_deg,pitch_deg,yaw_deg,scale_1e3,"
-      "best_cost\n";
+      std::string("env,seed,stage,round,evaluations,") + kErrorHeader + ",best_cost\n";
   std::stringstream list(envs);
   std::string env;
   char buf[512];
@@ -206,11 +213,11 @@ int main(int argc, char** argv) {
         double best_cost;
       };
       std::map<std::pair<int, int>, RoundEnd> round_ends;
-      std::map<int, Calibration> stage_best;
+      Calibration best;  // of the running stage: a stage's first evaluation is its first best
       if (!rounds_csv.empty()) {
         options.progress = [&](const CalibrationProgress& p) {
-          if (p.cost <= p.best_cost) stage_best[p.stage] = p.current;
-          round_ends[{p.stage, p.round}] = {p.evaluation, stage_best[p.stage], p.best_cost};
+          if (p.cost <= p.best_cost) best = p.current;
+          round_ends[{p.stage, p.round}] = {p.evaluation, best, p.best_cost};
         };
       }
       CalibrationReport r;
@@ -222,10 +229,9 @@ int main(int argc, char** argv) {
         return 1;
       }
       for (const auto& [key, end] : round_ends) {
-        const std::array<double, 7> d = signed_errors(end.best, log.truth);
-        std::snprintf(buf, sizeof buf, "%s,%d,%d,%d,%d,%.3f,%.3f,%.3f,%.4f,%.4f,%.4f,%.4f,%.10g\n",
-                      env.c_str(), seed, key.first, key.second, end.evaluations, d[0], d[1], d[2],
-                      d[3], d[4], d[5], d[6], end.best_cost);
+        std::snprintf(buf, sizeof buf, "%s,%d,%d,%d,%d,%s,%.10g\n", env.c_str(), seed, key.first,
+                      key.second, end.evaluations,
+                      error_fields(signed_errors(end.best, log.truth)).c_str(), end.best_cost);
         rounds += buf;
       }
       CostFunction cost_function(scans, poses, cost_options, make_opencl_backend());
@@ -244,10 +250,8 @@ int main(int argc, char** argv) {
         }
       }
       env_seconds += r.seconds;
-      std::snprintf(buf, sizeof buf,
-                    "%s,%d,%.3f,%.3f,%.3f,%.4f,%.4f,%.4f,%.4f,%d,%.2f,%.10g,%.10g\n", env.c_str(),
-                    seed, e[0], e[1], e[2], e[3], e[4], e[5], e[6], r.evaluations, r.seconds,
-                    r.final_cost, truth_cost);
+      std::snprintf(buf, sizeof buf, "%s,%d,%s,%d,%.2f,%.10g,%.10g\n", env.c_str(), seed,
+                    error_fields(e).c_str(), r.evaluations, r.seconds, r.final_cost, truth_cost);
       csv += buf;
       std::fprintf(stderr, "%s", buf);
     }
