@@ -55,6 +55,7 @@ std::string CalibrationReport::BriefReport() const {
 
 void CalibrationReport::add_effort(const CalibrationReport& other) {
   evaluations += other.evaluations;
+  repeated_evaluations += other.repeated_evaluations;
   rounds += other.rounds;
   seconds += other.seconds;
   seconds_in_cost += other.seconds_in_cost;
@@ -103,6 +104,12 @@ struct Search {
 
   double evaluate(const double* u) {
     const Calibration c = at(u);
+    // BOBYQA starts every round at the best point so far, and its first round at the point
+    // evaluated for initial_cost: the same bits give the same cost, so it is not paid again.
+    if (best_cost < std::numeric_limits<double>::infinity() && c.to_array() == best.to_array()) {
+      ++report->repeated_evaluations;
+      return best_cost;
+    }
     const CostEvaluation e = cost->evaluate(c);
     ++report->evaluations;
     report->seconds_in_cost += e.seconds;

@@ -2,6 +2,10 @@
 // degrees away on every axis, scale held at the truth.
 #include <gtest/gtest.h>
 
+#include <array>
+#include <limits>
+#include <vector>
+
 #include "rqecal/calibrate.hpp"
 #include "rqecal/error.hpp"
 #include "rqecal/simulate.hpp"
@@ -146,6 +150,33 @@ TEST(Calibrate, AStageMayHoldItsOwnRestarts) {
                                                        [] { return make_opencl_backend(); });
   EXPECT_EQ(r.rounds, 1);
   EXPECT_LT(r.evaluations, options.max_evaluations);  // ended on its tolerance, in one round
+}
+
+TEST(Calibrate, TheBestPointIsNotEvaluatedAgain) {
+  const ShortLog s = short_log(2);
+  const auto& [log, scans, poses] = s;
+  CostFunction cost(scans, poses, CostOptions{}, make_opencl_backend());
+  CalibrateOptions options = search_from_start(log, 150, 2);
+  // Every call of the cost, as the progress hears it, and the best point when it was made.
+  std::vector<std::array<double, kNumParams>> evaluated;
+  int repeats_of_best = 0;
+  Calibration best;
+  double best_cost = std::numeric_limits<double>::infinity();
+  options.progress = [&](const CalibrationProgress& p) {
+    if (p.current.to_array() == best.to_array() && best_cost < 1e300) ++repeats_of_best;
+    evaluated.push_back(p.current.to_array());
+    if (p.cost < best_cost) {
+      best_cost = p.cost;
+      best = p.current;
+    }
+  };
+  const CalibrationReport r = calibrate(cost, options);
+  EXPECT_EQ(repeats_of_best, 0);
+  EXPECT_EQ(static_cast<int>(evaluated.size()), r.evaluations);
+  // BOBYQA's first point is the start, already evaluated for initial_cost.
+  EXPECT_GE(r.repeated_evaluations, 1);
+  EXPECT_EQ(r.final_cost, best_cost);
+  EXPECT_EQ(r.result.to_array(), best.to_array());
 }
 
 TEST(Calibrate, StartOnTheBoxFaceIsAccepted) {

@@ -56,6 +56,7 @@ struct CalibrationReport {
   double final_cost = 0;
   CostEvaluation final_evaluation;
   int evaluations = 0;
+  int repeated_evaluations = 0;  // asked again for the best point: answered without the cost
   int rounds = 0;
   double seconds = 0;                  // the whole search
   double seconds_in_cost = 0;          // inside cost evaluations
