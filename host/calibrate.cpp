@@ -255,7 +255,8 @@ namespace rqecal {
 std::vector<KernelStage> default_coarse_stages(double sigma, double radius) {
   // The radius CostFunction derives without pose covariance.
   const double r = radius > 0 ? radius : CostOptions{}.radius_stddevs * std::sqrt(2.0) * sigma;
-  std::vector<KernelStage> stages = {{4 * sigma, 4 * r, 8, 0.05}, {2 * sigma, 2 * r, 4, 0.05}};
+  std::vector<KernelStage> stages = {{4 * sigma, 4 * r, 8, kCoarseStageXtol},
+                                      {2 * sigma, 2 * r, 4, kCoarseStageXtol}};
   for (KernelStage& stage : stages) {
     stage.hold[kZ] = true;
     stage.restarts = 0;

@@ -343,9 +343,12 @@ void add_calibrate_command(CLI::App& app) {
   cmd->add_option("--restarts", a->options.restarts,
                   "Further search rounds from the best point, each with half the step")
       ->capture_default_str();
+  std::ostringstream coarse_xtol;
+  coarse_xtol << kCoarseStageXtol;
   cmd->add_option("--xtol", a->options.xtol,
                   "The final stage stops when a step moves every parameter less than this "
-                  "fraction of its initial step (the auto schedule's coarse stages stop at 0.05)")
+                  "fraction of its initial step (the auto schedule's coarse stages stop at " +
+                      coarse_xtol.str() + ")")
       ->capture_default_str();
   cmd->add_option(
       "--skin", a->skin,

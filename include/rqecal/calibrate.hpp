@@ -93,6 +93,7 @@ struct KernelStage {
 // it (the restarts there cost 18 % of the study's evaluations, and every 4th and 2nd return 45 %
 // more time, for no accuracy beyond the search's spread: bench/RESULTS.md).
 std::vector<KernelStage> default_coarse_stages(double sigma, double radius);
+constexpr double kCoarseStageXtol = 0.05;  // their xtol, in initial steps
 
 // A search per stage, each from the previous stage's result and inside the box around
 // options.initial (so a coarse stage cannot walk the later ones away); `cost_options` gives
