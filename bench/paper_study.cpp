@@ -64,6 +64,7 @@ int main(int argc, char** argv) {
   std::uint32_t noise_seed = 0;
   int restarts = CalibrateOptions{}.restarts, coarse_restarts = -1;
   double xtol = CalibrateOptions{}.xtol;
+  std::uint32_t min_scan_gap = CostOptions{}.min_scan_gap;
   std::size_t coarse_stride_factor = 1;
   std::string rounds_csv;
   app.add_option("--envs", envs, "Environments, comma-separated")->capture_default_str();
@@ -108,6 +109,10 @@ int main(int argc, char** argv) {
                  "Further search rounds from the best point in each stage (rqecal --restarts)")
       ->capture_default_str()
       ->check(CLI::NonNegativeNumber);
+  app.add_option("--min-scan-gap", min_scan_gap,
+                 "The mean costs count pairs of scans at least this many apart (rqecal "
+                 "--min-scan-gap)")
+      ->capture_default_str();
   app.add_option("--xtol", xtol, "The final stage's tolerance in initial steps (rqecal --xtol)")
       ->capture_default_str();
   app.add_option("--coarse-restarts", coarse_restarts,
@@ -193,6 +198,7 @@ int main(int argc, char** argv) {
       cost_options.radius = radius;
       cost_options.kind = cost_kind_from_name(cost);
       cost_options.taper = cutoff == "taper";
+      cost_options.min_scan_gap = min_scan_gap;
       CalibrateOptions options;
       options.initial = log.initial;
       if (fix_scale) options.initial.scale = log.truth.scale;
@@ -277,7 +283,9 @@ int main(int argc, char** argv) {
       unless(noise_seed == 0, " (noise seed " + std::to_string(noise_seed) + ")");
   const std::string search_note =
       unless(restarts == CalibrateOptions{}.restarts, ", restarts " + std::to_string(restarts)) +
-      unless(xtol == CalibrateOptions{}.xtol, ", xtol " + format_g(xtol));
+      unless(xtol == CalibrateOptions{}.xtol, ", xtol " + format_g(xtol)) +
+      unless(min_scan_gap == CostOptions{}.min_scan_gap,
+             ", scan gap " + std::to_string(min_scan_gap));
   const std::string stride_note = unless(
       coarse_stride_factor == 1, ", coarse strides x" + std::to_string(coarse_stride_factor));
   std::snprintf(
