@@ -4,6 +4,7 @@
 #include <chrono>
 #include <cmath>
 #include <cstdio>
+#include <cstring>
 #include <exception>
 #include <limits>
 #include <nlopt.hpp>
@@ -106,7 +107,9 @@ struct Search {
     const Calibration c = at(u);
     // BOBYQA starts every round at the best point so far, and its first round at the point
     // evaluated for initial_cost: the same bits give the same cost, so it is not paid again.
-    if (best_cost < std::numeric_limits<double>::infinity() && c.to_array() == best.to_array()) {
+    const auto values = c.to_array(), best_values = best.to_array();
+    if (best_cost < std::numeric_limits<double>::infinity() &&
+        std::memcmp(values.data(), best_values.data(), sizeof values) == 0) {
       ++report->repeated_evaluations;
       return best_cost;
     }
