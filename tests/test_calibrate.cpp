@@ -2,9 +2,7 @@
 // degrees away on every axis, scale held at the truth.
 #include <gtest/gtest.h>
 
-#include <array>
 #include <limits>
-#include <vector>
 
 #include "rqecal/calibrate.hpp"
 #include "rqecal/error.hpp"
@@ -157,14 +155,16 @@ TEST(Calibrate, TheBestPointIsNotEvaluatedAgain) {
   const auto& [log, scans, poses] = s;
   CostFunction cost(scans, poses, CostOptions{}, make_opencl_backend());
   CalibrateOptions options = search_from_start(log, 150, 2);
-  // Every call of the cost, as the progress hears it, and the best point when it was made.
-  std::vector<std::array<double, kNumParams>> evaluated;
-  int repeats_of_best = 0;
+  // The progress hears every call of the cost; count them, and those of the best point so far.
+  int calls = 0, repeats_of_best = 0;
   Calibration best;
   double best_cost = std::numeric_limits<double>::infinity();
   options.progress = [&](const CalibrationProgress& p) {
-    if (p.current.to_array() == best.to_array() && best_cost < 1e300) ++repeats_of_best;
-    evaluated.push_back(p.current.to_array());
+    ++calls;
+    if (best_cost < std::numeric_limits<double>::infinity() &&
+        p.current.to_array() == best.to_array()) {
+      ++repeats_of_best;
+    }
     if (p.cost < best_cost) {
       best_cost = p.cost;
       best = p.current;
@@ -172,7 +172,7 @@ TEST(Calibrate, TheBestPointIsNotEvaluatedAgain) {
   };
   const CalibrationReport r = calibrate(cost, options);
   EXPECT_EQ(repeats_of_best, 0);
-  EXPECT_EQ(static_cast<int>(evaluated.size()), r.evaluations);
+  EXPECT_EQ(calls, r.evaluations);
   // BOBYQA's first point is the start, already evaluated for initial_cost.
   EXPECT_GE(r.repeated_evaluations, 1);
   EXPECT_EQ(r.final_cost, best_cost);
