@@ -31,16 +31,18 @@ enum class Setup {
   kCovariance,  // the paper's sum with pose covariances (1 cm, 0.2 deg) propagated to the points
   kCalibrate,   // rqecal calibrate's default: per-point mean, taper, scan gap 20, r = 3 sqrt2 sigma
   kSparse,      // the paper's sum with r = 5 cm: ~40 pairs per point, as on a faster platform
+  kCalibrateCovariance,  // kCalibrate with kCovariance's pose covariances
 };
 
 CostOptions options_for(Setup setup) {
   CostOptions options;
   options.sigma = 0.05;
   options.radius = 0.15;
-  if (setup == Setup::kCovariance) {
+  if (setup == Setup::kCovariance || setup == Setup::kCalibrateCovariance) {
     options.pose_sigma_pos = 0.01;
     options.pose_sigma_rot = 0.2 * kPi / 180;
-  } else if (setup == Setup::kCalibrate) {
+  }
+  if (setup == Setup::kCalibrate || setup == Setup::kCalibrateCovariance) {
     options.kind = CostKind::kPointMean;
     options.taper = true;
     options.min_scan_gap = 20;
@@ -88,6 +90,9 @@ void BM_Evaluate_OpenClGrid_Covariance(benchmark::State& s) {
 }
 void BM_Evaluate_OpenClGrid_Calibrate(benchmark::State& s) {
   run(s, "opencl", true, 0, Setup::kCalibrate);
+}
+void BM_Evaluate_OpenClGrid_CalibrateCovariance(benchmark::State& s) {
+  run(s, "opencl", true, 0, Setup::kCalibrateCovariance);
 }
 void BM_Evaluate_OpenClGrid_Sparse(benchmark::State& s) {
   run(s, "opencl", true, 0, Setup::kSparse);
@@ -158,6 +163,11 @@ BENCHMARK(BM_Evaluate_OpenClGrid_Covariance)
     ->Unit(benchmark::kMillisecond)
     ->UseRealTime();
 BENCHMARK(BM_Evaluate_OpenClGrid_Calibrate)
+    ->Arg(2)
+    ->Arg(10)
+    ->Unit(benchmark::kMillisecond)
+    ->UseRealTime();
+BENCHMARK(BM_Evaluate_OpenClGrid_CalibrateCovariance)
     ->Arg(2)
     ->Arg(10)
     ->Unit(benchmark::kMillisecond)

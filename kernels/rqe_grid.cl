@@ -6,7 +6,8 @@
 // the vector lanes, skips rows farther than r in y and z and reads, in each other row, the x
 // window that can hold partners (binary-searched in long rows), each partner broadcast to the
 // lanes. On the simulated room this tests 2.3 candidates per counted pair at reach 1, where the
-// 27 whole cells test 4 (bench/RESULTS.md); reach 2 tests fewer on crowded clouds.
+// 27 whole cells test 4 (bench/RESULTS.md); reach 2 tests fewer on crowded clouds. Every pair is
+// met once, from its first point in cell order.
 // The host prepends: REAL (double), REALV and VW (vector type and width), WG (work-group size).
 // Shares gaussian_of_s() and reduce_group() with rqe_sum.cl, compiled in front of this file.
 
@@ -53,20 +54,46 @@ typedef struct {
 } Lanes;
 
 // Adds VW pairs' terms to the lanes: squared distances d2, Gaussians g (peak units), mask ok.
-inline void add_terms(const Points* pts, Lanes* acc, const REALV d2, const LONGV ok, REALV g) {
+// *g_fixed and *w_fixed get the lanes' biased terms (masked lanes: the bias alone).
+inline void add_terms(const Points* pts, Lanes* acc, const REALV d2, const LONGV ok, REALV g,
+                      ULONGV* g_fixed, ULONGV* w_fixed) {
   const REALV zero = 0;
   g = select(zero, g, ok);
   if (pts->taper) {
     const REAL inv_r2 = 1 / pts->r2;
     const REALV u = 1 - d2 * inv_r2, w = select(zero, u * u, ok);
-    acc->sum += to_fixed_biased_v(w * g);
-    acc->weight += to_fixed_biased_v(w);
+    *g_fixed = to_fixed_biased_v(w * g);
+    *w_fixed = to_fixed_biased_v(w);
+    acc->weight += *w_fixed;
   } else {
-    acc->sum += to_fixed_biased_v(g);
+    *g_fixed = to_fixed_biased_v(g);
   }
+  acc->sum += *g_fixed;
   ++acc->steps;
   acc->count -= ok;  // true lanes are -1
 }
+
+// The sum of a vector's lanes (halving, for the widths the host uses: 8 doubles fill AVX-512).
+inline ulong lane_sum(const ULONGV v) {
+#if VW == 8
+  const ulong4 a = v.lo + v.hi;
+  const ulong2 b = a.lo + a.hi;
+  return b.x + b.y;
+#else
+  ulong lanes[VW];
+  VSTORE(v, 0, lanes);
+  ulong s = 0;
+  for (int l = 0; l < VW; ++l) s += lanes[l];
+  return s;
+#endif
+}
+
+// Where a visit that meets each pair once adds the partner's end (grid_point_sums): per point,
+// its exact sums of weighted Gaussians and of weights, and its partner count.
+typedef struct {
+  __global ulong* sums;  // two per point, as pair_point_sums
+  __global uint* counts;
+} Partners;
 
 // The grid's geometry: cell (cx, cy, cz) spans [lo + (c - reach) h, lo + (c - reach + 1) h) on
 // each axis (h = r / reach without a skin), with the sorted cell keys and each cell's
@@ -105,11 +132,12 @@ inline REALV gap_to_cell_v(const REALV v, const long c, const REAL lo, const REA
 // The partners within r of up to VW consecutive points of one line of cells (fixed y, z; cells at
 // most one apart in x), one point per lane: they share their rows, so each row is set up and read
 // once for all of them (on sparse logs, with rows of a few points, the set-up was most of the
-// work of one work-item per point). With `only_after`, only partners after each point in cell
-// order, so each pair is met once over all points; otherwise all but the point itself. Without
-// point covariances (isotropic) every pair has S = s2 I, so its term is exp(-d^2 / (2 s2)).
+// work of one work-item per point). Only partners after each point in cell order, so each pair
+// is met once over all points; with `partners`, each partner's end of its pairs is added to it
+// there. Without point covariances (isotropic) every pair has S = s2 I, so its term is
+// exp(-d^2 / (2 s2)).
 inline void visit_group(const Points* pts, const Grid* g, const uint first, const uint count,
-                        __global const uint* point_cell, const int only_after, Lanes* acc) {
+                        __global const uint* point_cell, const Partners* partners, Lanes* acc) {
   const uint n = pts->stride;
   __global const REAL* p = pts->p;
   const UINTV lane = XCAT(convert_uint, VW)(VLOAD(0, kLanes));
@@ -130,7 +158,7 @@ inline void visit_group(const Points* pts, const Grid* g, const uint first, cons
   const int side = 2 * g->reach + 1, n_rows = side * side;
   for (int k = 0; k < n_rows; ++k) {
     uint b = g->rows[n_rows * c_first + k].x, e = g->rows[n_rows * c_last + k].y;
-    if (only_after) b = max(b, first + 1);
+    b = max(b, first + 1);
     if (b >= e) continue;
     const long dz = k / side - g->reach, dy = k % side - g->reach;
     const REALV ez =
@@ -158,7 +186,7 @@ inline void visit_group(const Points* pts, const Grid* g, const uint first, cons
       const REALV dx = px - p[j], dy = py - p[n + j], dz = pz - p[2 * n + j];
       const REALV d2 = dx * dx + dy * dy + dz * dz;
       LONGV ok = valid & (d2 <= r2) &
-                 TO_LONGV(only_after ? (UINTV)j > self : (UINTV)j != self);
+                 TO_LONGV((UINTV)j > self);
       if (pts->min_gap > 0) {
         ok &= TO_LONGV(abs_diff(scan_i, (UINTV)pts->scan[j]) >= (UINTV)pts->min_gap);
       }
@@ -172,7 +200,17 @@ inline void visit_group(const Points* pts, const Grid* g, const uint first, cons
                              ci[3] + c[3 * n + j] + s2, ci[4] + c[4 * n + j],
                              ci[5] + c[5 * n + j] + s2, s2 * s2 * s2);
       }
-      add_terms(pts, acc, d2, ok, gv);
+      ULONGV g_fixed, w_fixed;
+      add_terms(pts, acc, d2, ok, gv, &g_fixed, &w_fixed);
+#ifdef cl_khr_int64_base_atomics
+      if (partners && any(ok)) {  // exact integers: the atomics' order cannot change a sum
+        const uint counted = (uint)(-lane_sum(XCAT(as_ulong, VW)(ok)));
+        const ulong bias = FIX_BIAS * VW;
+        atom_add(&partners->sums[2 * j], lane_sum(g_fixed) - bias);
+        if (pts->taper) atom_add(&partners->sums[2 * j + 1], lane_sum(w_fixed) - bias);
+        atomic_add(&partners->counts[j], counted);
+      }
+#endif
     }
   }
 }
@@ -207,10 +245,10 @@ typedef struct {
 } PointSums;
 
 inline void group_point_sums(const Grid* grid, const Points* pts, const uint2 group,
-                             __global const uint* point_cell, const int only_after,
+                             __global const uint* point_cell, const Partners* partners,
                              PointSums* out) {
   Lanes acc = {0, 0, 0, 0};
-  visit_group(pts, grid, group.x, group.y, point_cell, only_after, &acc);
+  visit_group(pts, grid, group.x, group.y, point_cell, partners, &acc);
   long counts[VW];
   VSTORE(acc.sum, 0, out->sum);
   VSTORE(acc.weight, 0, out->weight);
@@ -239,7 +277,7 @@ __kernel __attribute__((reqd_work_group_size(WG, 1, 1))) void grid_sum(
     const Grid grid = make_grid(lo_y, lo_z, h, move, reach, cell_keys, rows, x0);
     const uint2 group = groups[gid];
     PointSums point;
-    group_point_sums(&grid, &pts, group, point_cell, 1, &point);
+    group_point_sums(&grid, &pts, group, point_cell, 0, &point);
     for (uint l = 0; l < group.y; ++l) {
       const uint i = group.x + l, n = stride;
       sum += point.sum[l];
@@ -259,31 +297,30 @@ __kernel __attribute__((reqd_work_group_size(WG, 1, 1))) void grid_sum(
   reduce_group(halves, counts, self, 0, 0, 0, partial_self, partial_self_counts);
 }
 
-// The per-point mean: every point averages the (weighted) Gaussians over its own partners, so
-// each pair is met twice, once from each end. Group sums: sum of the point means, number of
-// points with a partner (both exact, in FIX_BITS units), partner count (twice the pairs).
-__kernel __attribute__((reqd_work_group_size(WG, 1, 1))) void grid_point_mean(
+#ifdef cl_khr_int64_base_atomics
+// The per-point mean, first pass: a group adds each pair, met once from its first end, to both
+// ends' sums: its own points' from its lanes, the partner's by atomics (exact integers, so
+// their order cannot change a sum; the layout of pair_point_sums, and point_means is the second
+// pass). The host zeroes both first. A pair's term is the same bits from either end, so this
+// gives the bits of meeting each pair from both ends at half the pair arithmetic: 1.4x faster
+// with point covariances, the same without (bench/RESULTS.md).
+__kernel __attribute__((reqd_work_group_size(WG, 1, 1))) void grid_point_sums(
     GRID_KERNEL_ARGS, __global const uint2* groups, const uint n_groups,
-    __global ulong* partial_fixed, __global uint* partial_counts) {
-  __local ulong halves[4 * WG];
-  __local uint counts[2 * WG];
+    __global ulong* point_sums, __global uint* point_counts) {
   const uint gid = get_global_id(0);
-  ulong means = 0, used = 0;
-  uint count = 0, flagged = 0;
-  if (gid < n_groups) {
-    const Points pts = make_points(p, cov, scan, stride, r2, s2, min_gap, isotropic, taper);
-    const Grid grid = make_grid(lo_y, lo_z, h, move, reach, cell_keys, rows, x0);
-    const uint2 group = groups[gid];
-    PointSums point;
-    group_point_sums(&grid, &pts, group, point_cell, 0, &point);
-    for (uint l = 0; l < group.y; ++l) {
-      ulong mean, one;
-      point_mean(point.sum[l], point.weight[l], point.count[l], &mean, &one);
-      means += mean;
-      used += one;
-      count += point.count[l];
-      flagged += point.count[l] >= MAX_PARTNERS;
-    }
+  if (gid >= n_groups) return;
+  const Points pts = make_points(p, cov, scan, stride, r2, s2, min_gap, isotropic, taper);
+  const Grid grid = make_grid(lo_y, lo_z, h, move, reach, cell_keys, rows, x0);
+  const Partners partners = {point_sums, point_counts};
+  const uint2 group = groups[gid];
+  PointSums point;
+  group_point_sums(&grid, &pts, group, point_cell, &partners, &point);
+  for (uint l = 0; l < group.y; ++l) {
+    const uint i = group.x + l;
+    if (point.count[l] == 0) continue;
+    atom_add(&point_sums[2 * i], point.sum[l]);
+    if (taper) atom_add(&point_sums[2 * i + 1], point.weight[l]);
+    atomic_add(&point_counts[i], point.count[l]);
   }
-  reduce_group(halves, counts, means, used, count, flagged, partial_fixed, partial_counts);
 }
+#endif

@@ -143,23 +143,28 @@ TEST(Cli, SweepWritesCsvAndPng) {
   EXPECT_NE(r.output.find("yaw         minimum at"), std::string::npos) << r.output;
 }
 
-// The same bits whatever the number of PoCL threads, and on every run.
+// The same bits whatever the number of PoCL threads, and on every run: the paper's sum, and the
+// per-point mean, whose partners' ends are added by atomics in whatever order the threads run.
 TEST(Cli, CostIsBitReproducibleAcrossThreadCounts) {
   const std::string ex = std::string(RQECAL_EXAMPLES) + "/room";
-  const std::string args = "cost --poses " + ex + "/poses.txt --scans " + ex +
-                           "/scans.txt --calib 0.12,-0.03,0.22,3,-2,6,1 --radius 0.15 --json";
   auto cost_line = [](const std::string& out) {
     const auto at = out.find("\"cost\"");
     return at == std::string::npos ? std::string("missing")
                                    : out.substr(at, out.find('\n', at) - at);
   };
-  const CliRun one = run_with_env("POCL_MAX_PTHREAD_COUNT=1", args);
-  const CliRun two = run_with_env("POCL_MAX_PTHREAD_COUNT=2", args);
-  const CliRun again = run_with_env("POCL_MAX_PTHREAD_COUNT=2", args);
-  ASSERT_EQ(one.code, 0) << one.output;
-  EXPECT_EQ(cost_line(one.output), cost_line(two.output));
-  EXPECT_EQ(cost_line(two.output), cost_line(again.output));
-  EXPECT_NE(cost_line(one.output), "missing");
+  for (const char* cost : {"paper", "point-mean"}) {
+    SCOPED_TRACE(cost);
+    const std::string args = "cost --poses " + ex + "/poses.txt --scans " + ex +
+                             "/scans.txt --calib 0.12,-0.03,0.22,3,-2,6,1 --radius 0.15 --json " +
+                             "--cost " + cost;
+    const CliRun one = run_with_env("POCL_MAX_PTHREAD_COUNT=1", args);
+    const CliRun two = run_with_env("POCL_MAX_PTHREAD_COUNT=2", args);
+    const CliRun again = run_with_env("POCL_MAX_PTHREAD_COUNT=2", args);
+    ASSERT_EQ(one.code, 0) << one.output;
+    EXPECT_EQ(cost_line(one.output), cost_line(two.output));
+    EXPECT_EQ(cost_line(two.output), cost_line(again.output));
+    EXPECT_NE(cost_line(one.output), "missing");
+  }
 }
 
 TEST(Cli, UnknownOptionsAndNamesAreRejected) {

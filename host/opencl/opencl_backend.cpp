@@ -366,12 +366,12 @@ class OpenClBackend final : public CostBackend {
       pair_kernel_ = cl::Kernel(rt_->program, "pair_sum");
       self_kernel_ = cl::Kernel(rt_->program, "self_sum");
       grid_kernel_ = cl::Kernel(rt_->program, "grid_sum");
-      point_mean_kernel_ = cl::Kernel(rt_->program, "grid_point_mean");
       point_means_kernel_ = cl::Kernel(rt_->program, "point_means");
-      // The pair list's per-point mean adds to both ends of a pair with 64-bit atomics.
+      // The per-point mean adds each pair to both its ends with 64-bit atomics.
       if (rt_->device.getInfo<CL_DEVICE_EXTENSIONS>().find("cl_khr_int64_base_atomics") !=
           std::string::npos) {
         pair_point_kernel_ = cl::Kernel(rt_->program, "pair_point_sums");
+        grid_point_sums_kernel_ = cl::Kernel(rt_->program, "grid_point_sums");
       }
       device_name_ = rt_->device.getInfo<CL_DEVICE_NAME>();
     } catch (const cl::Error& e) {
@@ -387,6 +387,7 @@ class OpenClBackend final : public CostBackend {
       throw Error("OpenCL: too many points for one evaluation");
     }
     cloud.check_consistent();
+    if (params.per_point) require_atomics();
     KernelSums sums;
     if (cloud.size() == 0) return sums;
     try {
@@ -420,7 +421,7 @@ class OpenClBackend final : public CostBackend {
         }
       }
       const cl::Buffer& x0 = grid_.x0.empty() ? points_ : x0_;  // no skin: x0 is p's x block
-      cl::Kernel& k = params.per_point ? point_mean_kernel_ : grid_kernel_;
+      cl::Kernel& k = params.per_point ? grid_point_sums_kernel_ : grid_kernel_;
       const auto n_groups = static_cast<cl_uint>(grid_.groups.size());
       const std::size_t groups = (n_groups + wg_ - 1) / wg_;
       ensure_partials(groups);
@@ -437,17 +438,18 @@ class OpenClBackend final : public CostBackend {
                  static_cast<cl_int>(params.taper), groups_, n_groups, outputs...);
       };
       if (params.per_point) {
-        bind(partial_fixed_, partial_counts_);
-      } else {
-        bind(partial_fixed_, partial_counts_, partial_self_, partial_self_counts_);
+        zero_point_sums(cloud.size());
+        bind(point_sums_, point_counts_);
+        run(k, groups);
+        return point_means(cloud.size(), params, sums.searched);
       }
+      bind(partial_fixed_, partial_counts_, partial_self_, partial_self_counts_);
       run(k, groups);
-      const GroupSums pairs = read_partials(partial_fixed_, partial_counts_, groups);
       const bool searched = sums.searched;
       const double peak = isotropic_peak(params.sigma);
-      sums = params.per_point ? point_mean_sums(pairs, params) : pair_sums(pairs, peak);
+      sums = pair_sums(read_partials(partial_fixed_, partial_counts_, groups), peak);
       sums.searched = searched;
-      if (!params.per_point && params.min_scan_gap == 0) {
+      if (params.min_scan_gap == 0) {
         sums.self_sum = peak * read_partials(partial_self_, partial_self_counts_, groups).sum;
       }
     } catch (const cl::Error& e) {
@@ -464,12 +466,7 @@ class OpenClBackend final : public CostBackend {
       throw Error("OpenCL: too many points or pairs for one evaluation");
     }
     cloud.check_consistent();
-    if (params.per_point && pair_point_kernel_() == nullptr) {
-      throw Error(
-          "OpenCL: the per-point mean over a pair list needs 64-bit atomics "
-          "(cl_khr_int64_base_atomics), which " +
-          device_name_ + " lacks; use the device grid (--neighbours grid)");
-    }
+    if (params.per_point) require_atomics();
     KernelSums sums;
     if (cloud.size() == 0) return sums;
     try {
@@ -504,6 +501,13 @@ class OpenClBackend final : public CostBackend {
     double sum = 0, weight = 0;  // in the kernels' unit
     std::uint64_t count = 0, flagged = 0;
   };
+
+  // The per-point mean adds to both ends of a pair with 64-bit atomics.
+  void require_atomics() const {
+    if (pair_point_kernel_() != nullptr) return;
+    throw Error("OpenCL: the per-point mean needs 64-bit atomics (cl_khr_int64_base_atomics), "
+                "which " + device_name_ + " lacks; use --backend cpu or another --cost");
+  }
 
   std::size_t group_count(std::size_t items) const {
     const std::size_t per_group = static_cast<std::size_t>(wg_) * kItemsPerWorkItem;
@@ -545,13 +549,7 @@ class OpenClBackend final : public CostBackend {
 
   // The per-point mean over the uploaded pair list: both ends' sums by atomics, then the means.
   KernelSums point_mean_sum(const WorldCloud& cloud, cl_uint n_pairs, const KernelParams& params) {
-    const auto n_points = static_cast<cl_uint>(cloud.size());
-    reserve(&point_sums_, &point_sums_capacity_, 2 * cloud.size() * sizeof(cl_ulong),
-            CL_MEM_READ_WRITE);
-    reserve(&point_counts_, &point_counts_capacity_, cloud.size() * sizeof(cl_uint),
-            CL_MEM_READ_WRITE);
-    rt_->queue.enqueueFillBuffer(point_sums_, cl_ulong{0}, 0, 2 * cloud.size() * sizeof(cl_ulong));
-    rt_->queue.enqueueFillBuffer(point_counts_, cl_uint{0}, 0, cloud.size() * sizeof(cl_uint));
+    zero_point_sums(cloud.size());
     if (n_pairs > 0) {
       set_args(pair_point_kernel_, points_, covariances_, scans_, first_, second_, n_pairs,
                params.radius * params.radius, 2 * params.sigma * params.sigma,
@@ -559,12 +557,29 @@ class OpenClBackend final : public CostBackend {
                point_sums_, point_counts_);
       run(pair_point_kernel_, group_count(n_pairs));
     }
-    const std::size_t groups = (cloud.size() + wg_ - 1) / wg_;
+    return point_means(cloud.size(), params, false);
+  }
+
+  // Zeroed per-point sums for the atomics of a per-point mean's first pass.
+  void zero_point_sums(std::size_t n_points) {
+    reserve(&point_sums_, &point_sums_capacity_, 2 * n_points * sizeof(cl_ulong),
+            CL_MEM_READ_WRITE);
+    reserve(&point_counts_, &point_counts_capacity_, n_points * sizeof(cl_uint),
+            CL_MEM_READ_WRITE);
+    rt_->queue.enqueueFillBuffer(point_sums_, cl_ulong{0}, 0, 2 * n_points * sizeof(cl_ulong));
+    rt_->queue.enqueueFillBuffer(point_counts_, cl_uint{0}, 0, n_points * sizeof(cl_uint));
+  }
+
+  // The per-point mean's second pass over the first pass's per-point sums.
+  KernelSums point_means(std::size_t n_points, const KernelParams& params, bool searched) {
+    const std::size_t groups = (n_points + wg_ - 1) / wg_;
     ensure_partials(groups);
-    set_args(point_means_kernel_, point_sums_, point_counts_, n_points,
+    set_args(point_means_kernel_, point_sums_, point_counts_, static_cast<cl_uint>(n_points),
              static_cast<cl_int>(params.taper), partial_fixed_, partial_counts_);
     run(point_means_kernel_, groups);
-    return point_mean_sums(read_partials(partial_fixed_, partial_counts_, groups), params);
+    KernelSums sums = point_mean_sums(read_partials(partial_fixed_, partial_counts_, groups), params);
+    sums.searched = searched;
+    return sums;
   }
 
   // KernelSums of the per-point mean from its reduced partials (grid or pair list).
@@ -642,8 +657,8 @@ class OpenClBackend final : public CostBackend {
   int wg_;
   int cell_reach_;  // 0: the grid chooses (CellGrid::choose_next_reach)
   std::shared_ptr<Runtime> rt_;
-  cl::Kernel pair_kernel_, self_kernel_, grid_kernel_, point_mean_kernel_, point_means_kernel_;
-  cl::Kernel pair_point_kernel_;  // none without 64-bit atomics
+  cl::Kernel pair_kernel_, self_kernel_, grid_kernel_, point_means_kernel_;
+  cl::Kernel pair_point_kernel_, grid_point_sums_kernel_;  // none without 64-bit atomics
   cl::Buffer groups_;
   std::size_t groups_capacity_ = 0;
   cl::Buffer point_sums_, point_counts_;
