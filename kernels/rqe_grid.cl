@@ -73,9 +73,14 @@ inline void add_terms(const Points* pts, Lanes* acc, const REALV d2, const LONGV
   acc->count -= ok;  // true lanes are -1
 }
 
-// The sum of a vector's lanes (halving, for the widths the host uses: 8 doubles fill AVX-512).
+// The sum of a vector's lanes (by halving for the widths of the host, 8 and 16).
 inline ulong lane_sum(const ULONGV v) {
-#if VW == 8
+#if VW == 16
+  const ulong8 v8 = v.lo + v.hi;
+  const ulong4 a = v8.lo + v8.hi;
+  const ulong2 b = a.lo + a.hi;
+  return b.x + b.y;
+#elif VW == 8
   const ulong4 a = v.lo + v.hi;
   const ulong2 b = a.lo + a.hi;
   return b.x + b.y;
@@ -88,11 +93,10 @@ inline ulong lane_sum(const ULONGV v) {
 #endif
 }
 
-// Where a visit that meets each pair once adds the partner's end (grid_point_sums): per point,
-// its exact sums of weighted Gaussians and of weights, and its partner count.
+// Where a visit adds the partner's end of its pairs (grid_point_sums): two sums per point, as
+// pair_point_sums.
 typedef struct {
-  __global ulong* sums;  // two per point, as pair_point_sums
-  __global uint* counts;
+  __global ulong* sums;
 } Partners;
 
 // The grid's geometry: cell (cx, cy, cz) spans [lo + (c - reach) h, lo + (c - reach + 1) h) on
@@ -136,8 +140,18 @@ inline REALV gap_to_cell_v(const REALV v, const long c, const REAL lo, const REA
 // is met once over all points; with `partners`, each partner's end of its pairs is added to it
 // there. Without point covariances (isotropic) every pair has S = s2 I, so its term is
 // exp(-d^2 / (2 s2)).
-inline void visit_group(const Points* pts, const Grid* g, const uint first, const uint count,
-                        __global const uint* point_cell, const Partners* partners, Lanes* acc) {
+inline void visit_group(const Points* points, const Grid* grid, const uint first,
+                        const uint count, __global const uint* point_cell,
+                        const Partners* partners, Lanes* sums) {
+  // Private copies: the compiler cannot tell the partners' global sums from memory behind these
+  // pointers, and would reload and store them around every atomic (1.3-1.5x, bench/RESULTS.md).
+  const Points pts_copy = *points;
+  const Grid g_copy = *grid;
+  Lanes lanes = *sums;
+  const Points* pts = &pts_copy;
+  const Grid* g = &g_copy;
+  Lanes* acc = &lanes;
+  __global ulong* const partner_sums = partners ? partners->sums : 0;
   const uint n = pts->stride;
   __global const REAL* p = pts->p;
   const UINTV lane = XCAT(convert_uint, VW)(VLOAD(0, kLanes));
@@ -203,16 +217,16 @@ inline void visit_group(const Points* pts, const Grid* g, const uint first, cons
       ULONGV g_fixed, w_fixed;
       add_terms(pts, acc, d2, ok, gv, &g_fixed, &w_fixed);
 #ifdef cl_khr_int64_base_atomics
-      if (partners && any(ok)) {  // exact integers: the atomics' order cannot change a sum
-        const uint counted = (uint)(-lane_sum(XCAT(as_ulong, VW)(ok)));
+      if (partner_sums && any(ok)) {  // exact integers: the atomics' order cannot change a sum
         const ulong bias = FIX_BIAS * VW;
-        atom_add(&partners->sums[2 * j], lane_sum(g_fixed) - bias);
-        if (pts->taper) atom_add(&partners->sums[2 * j + 1], lane_sum(w_fixed) - bias);
-        atomic_add(&partners->counts[j], counted);
+        atom_add(&partner_sums[2 * j], lane_sum(g_fixed) - bias);
+        atom_add(&partner_sums[2 * j + 1], pts->taper ? lane_sum(w_fixed) - bias
+                                                      : -lane_sum(XCAT(as_ulong, VW)(ok)));
       }
 #endif
     }
   }
+  *sums = lanes;
 }
 
 inline Points make_points(__global const REAL* p, __global const REAL* cov,
@@ -298,12 +312,11 @@ __kernel __attribute__((reqd_work_group_size(WG, 1, 1))) void grid_sum(
 }
 
 #ifdef cl_khr_int64_base_atomics
-// The per-point mean, first pass: a group adds each pair, met once from its first end, to both
-// ends' sums: its own points' from its lanes, the partner's by atomics (exact integers, so
-// their order cannot change a sum; the layout of pair_point_sums, and point_means is the second
-// pass). The host zeroes both first. A pair's term is the same bits from either end, so this
-// gives the bits of meeting each pair from both ends at half the pair arithmetic: 1.4x faster
-// with point covariances, the same without (bench/RESULTS.md).
+// The per-point mean, first pass (the sums of pair_point_sums; point_means is the second pass):
+// a group adds each pair, met once from its first end, to both ends' sums, its own points' from
+// its lanes and the partner's by atomics. A pair's term is the same bits from either end, so
+// this gives the bits of meeting each pair from both ends, at half the pair arithmetic and two
+// atomics per partner and group (bench/RESULTS.md).
 __kernel __attribute__((reqd_work_group_size(WG, 1, 1))) void grid_point_sums(
     GRID_KERNEL_ARGS, __global const uint2* groups, const uint n_groups,
     __global ulong* point_sums, __global uint* point_counts) {
@@ -311,16 +324,16 @@ __kernel __attribute__((reqd_work_group_size(WG, 1, 1))) void grid_point_sums(
   if (gid >= n_groups) return;
   const Points pts = make_points(p, cov, scan, stride, r2, s2, min_gap, isotropic, taper);
   const Grid grid = make_grid(lo_y, lo_z, h, move, reach, cell_keys, rows, x0);
-  const Partners partners = {point_sums, point_counts};
+  const Partners partners = {point_sums};
   const uint2 group = groups[gid];
   PointSums point;
   group_point_sums(&grid, &pts, group, point_cell, &partners, &point);
   for (uint l = 0; l < group.y; ++l) {
     const uint i = group.x + l;
+    point_counts[i] = point.count[l];  // its only writer
     if (point.count[l] == 0) continue;
     atom_add(&point_sums[2 * i], point.sum[l]);
-    if (taper) atom_add(&point_sums[2 * i + 1], point.weight[l]);
-    atomic_add(&point_counts[i], point.count[l]);
+    atom_add(&point_sums[2 * i + 1], taper ? point.weight[l] : point.count[l]);
   }
 }
 #endif

@@ -119,13 +119,12 @@ inline void reduce_group(__local ulong* halves, __local uint* counts, const ulon
   }
 }
 
-// A point's mean from its exact sums (weighted Gaussians, weights) and partner count: *mean is its
-// mean in FIX_BITS units, *used 1 in those units when it has a partner with weight, else both 0.
-inline void point_mean(const ulong sum, const ulong weight, const uint count, ulong* mean,
-                       ulong* used) {
+// A point's mean from its exact sums (weighted Gaussians, weights): *mean is its mean in FIX_BITS
+// units, *used 1 in those units when it has a partner with weight, else both 0.
+inline void point_mean(const ulong sum, const ulong weight, ulong* mean, ulong* used) {
   *mean = 0;
   *used = 0;
-  if (count > 0 && weight > 0) {
+  if (weight > 0) {
     *mean = to_fixed((REAL)sum / (REAL)weight);
     *used = 1UL << FIX_BITS;
   }
@@ -198,9 +197,13 @@ __kernel __attribute__((reqd_work_group_size(WG, 1, 1))) void self_sum(
 
 #ifdef cl_khr_int64_base_atomics
 #pragma OPENCL EXTENSION cl_khr_int64_base_atomics : enable
-// The per-point mean over a pair list, first pass: each counted pair adds its terms to both ends'
-// sums (point_sums: weighted Gaussians and weights, two per point; point_counts: partners) with
-// integer atomics, whose order cannot change an exact sum. The host zeroes both first.
+// The per-point mean's first pass fills, per point i, point_sums[2i] with the exact sum of its
+// weighted Gaussians, point_sums[2i + 1] with that of their weights (the taper's; without it the
+// number of partners, in units of one), and point_counts[i] with the pairs counted from i as their
+// first end, so that the counts add up to the pairs. Integer atomics, whose order cannot change
+// an exact sum; the host zeroes all three first and bounds the partners of any point below
+// 2^24, so that no sum overflows.
+// Over a pair list: each counted pair adds its terms to both ends.
 __kernel __attribute__((reqd_work_group_size(WG, 1, 1))) void pair_point_sums(
     __global const REAL* p, __global const REAL* cov, __global const uint* scan,
     __global const uint* first, __global const uint* second, const uint n_pairs, const REAL r2,
@@ -213,19 +216,19 @@ __kernel __attribute__((reqd_work_group_size(WG, 1, 1))) void pair_point_sums(
       const uint i = first[n], j = second[n];
       ulong g, fw;
       if (listed_pair(p, cov, scan, i, j, r2, s2, min_gap, taper, &g, &fw)) {
+        const ulong w = taper ? fw : 1;
         atom_add(&point_sums[2 * i], g);
-        atom_add(&point_sums[2 * i + 1], fw);
+        atom_add(&point_sums[2 * i + 1], w);
         atom_add(&point_sums[2 * j], g);
-        atom_add(&point_sums[2 * j + 1], fw);
+        atom_add(&point_sums[2 * j + 1], w);
         atomic_inc(&point_counts[i]);
-        atomic_inc(&point_counts[j]);
       }
     }
   }
 }
 #endif
 
-// Second pass: the points' means, reduced as grid_point_mean's.
+// Second pass: the points' means, the number of points with a partner and the pairs, reduced.
 __kernel __attribute__((reqd_work_group_size(WG, 1, 1))) void point_means(
     __global const ulong* point_sums, __global const uint* point_counts, const uint n_points,
     const int taper, __global ulong* partial_fixed, __global uint* partial_counts) {
@@ -236,9 +239,8 @@ __kernel __attribute__((reqd_work_group_size(WG, 1, 1))) void point_means(
   uint count = 0;
   if (i < n_points) {
     count = point_counts[i];
-    point_mean(point_sums[2 * i], taper ? point_sums[2 * i + 1] : (ulong)count << FIX_BITS, count,
-               &mean, &used);
+    const ulong weight = point_sums[2 * i + 1];
+    point_mean(point_sums[2 * i], taper ? weight : weight << FIX_BITS, &mean, &used);
   }
-  reduce_group(halves, counts, mean, used, count, count >= MAX_PARTNERS, partial_fixed,
-               partial_counts);
+  reduce_group(halves, counts, mean, used, count, 0, partial_fixed, partial_counts);
 }

@@ -22,13 +22,17 @@ namespace rqecal {
 namespace {
 
 constexpr int kItemsPerWorkItem = 16;
-// Partners per vector step in the grid kernels: 8 doubles fill an AVX-512 register; narrower
-// hardware splits the vector.
-constexpr int kVectorWidth = 8;
+// Points per work-item in the grid kernels, one per vector lane: 16 doubles are two AVX-512
+// registers (narrower hardware splits the vector). Against 8, each partner's end costs its
+// atomics once per 16 points: 1.2x on the per-point mean, the same on the others
+// (bench/RESULTS.md).
+constexpr int kVectorWidth = 16;
 // The kernels' sums are integers in units of 2^-kFixBits of the isotropic peak (FIX_BITS in
-// rqe_sum.cl); a point may have fewer than kMaxPartners partners (MAX_PARTNERS).
+// rqe_sum.cl); a point may have fewer than kMaxPartners partners (MAX_PARTNERS), and under the
+// per-point mean fewer than kMaxPointMeanPartners (its sums are one 64-bit integer per point).
 constexpr int kFixBits = 40;
 constexpr std::uint64_t kMaxPartners = 1u << 19;
+constexpr std::uint64_t kMaxPointMeanPartners = 1u << 24;
 
 const char* cl_error_name(cl_int code) {
   switch (code) {
@@ -176,6 +180,7 @@ struct CellGrid {
   std::vector<cl_uint> point_cell;
   // Cell c, row k = side (dz + reach) + (dy + reach), side = 2 reach + 1: points [x, y).
   std::vector<cl_uint2> rows;
+  std::uint64_t most_candidates = 0;  // the most points in one cell's rows: a bound on partners
   std::vector<double> x0;  // with a skin: the build positions' x in cell order (p's x block else)
   // Runs of up to kVectorWidth points (first, count) in one line of cells (fixed y, z), their
   // cells at most one apart in x: one work-item each in the group kernels (rqe_grid.cl).
@@ -341,6 +346,14 @@ struct CellGrid {
         rows[n_rows * c + k] = {{cell_start[first], cell_start[last]}};
       }
     }
+    most_candidates = 0;
+    for (std::size_t c = 0; c < n_cells; ++c) {
+      std::uint64_t candidates = 0;
+      for (int k = 0; k < n_rows; ++k) {
+        candidates += rows[n_rows * c + k].s[1] - rows[n_rows * c + k].s[0];
+      }
+      most_candidates = std::max(most_candidates, candidates);
+    }
   }
 };
 
@@ -438,6 +451,7 @@ class OpenClBackend final : public CostBackend {
                  static_cast<cl_int>(params.taper), groups_, n_groups, outputs...);
       };
       if (params.per_point) {
+        check_point_mean_partners(grid_.most_candidates, "within reach of one grid cell");
         zero_point_sums(cloud.size());
         bind(point_sums_, point_counts_);
         run(k, groups);
@@ -474,7 +488,7 @@ class OpenClBackend final : public CostBackend {
       upload(cloud, candidates);
       const auto n_pairs = static_cast<cl_uint>(candidates.size());
       const auto n_points = static_cast<cl_uint>(cloud.size());
-      if (params.per_point) return point_mean_sum(cloud, n_pairs, params);
+      if (params.per_point) return point_mean_sum(cloud, candidates, params);
       if (n_pairs > 0) {
         const std::size_t groups = group_count(n_pairs);
         ensure_partials(groups);
@@ -548,7 +562,11 @@ class OpenClBackend final : public CostBackend {
   }
 
   // The per-point mean over the uploaded pair list: both ends' sums by atomics, then the means.
-  KernelSums point_mean_sum(const WorldCloud& cloud, cl_uint n_pairs, const KernelParams& params) {
+  KernelSums point_mean_sum(const WorldCloud& cloud, const PairList& candidates,
+                            const KernelParams& params) {
+    check_point_mean_partners(most_listed_partners(cloud.size(), candidates),
+                              "in the pair list for one point");
+    const auto n_pairs = static_cast<cl_uint>(candidates.size());
     zero_point_sums(cloud.size());
     if (n_pairs > 0) {
       set_args(pair_point_kernel_, points_, covariances_, scans_, first_, second_, n_pairs,
@@ -584,9 +602,33 @@ class OpenClBackend final : public CostBackend {
 
   // KernelSums of the per-point mean from its reduced partials (grid or pair list).
   static KernelSums point_mean_sums(const GroupSums& means, const KernelParams& params) {
-    KernelSums sums = pair_sums(means, isotropic_peak(params.sigma));
-    sums.pairs /= 2;  // each pair was met from both ends
-    return sums;
+    return pair_sums(means, isotropic_peak(params.sigma));
+  }
+
+  // The most partners any point has in a pair list (counted once per list version).
+  std::uint64_t most_listed_partners(std::size_t n_points, const PairList& candidates) {
+    if (&candidates == counted_list_ && candidates.version == counted_version_) {
+      return counted_most_;
+    }
+    std::vector<std::uint32_t> partners(n_points, 0);
+    for (std::size_t n = 0; n < candidates.size(); ++n) {
+      ++partners[candidates.first[n]];
+      ++partners[candidates.second[n]];
+    }
+    counted_most_ = partners.empty() ? 0 : *std::max_element(partners.begin(), partners.end());
+    counted_list_ = &candidates;
+    counted_version_ = candidates.version;
+    return counted_most_;
+  }
+
+  // The per-point mean's sums hold a point's terms in one 64-bit integer each, exact below
+  // kMaxPointMeanPartners partners; `most` bounds every point's partners from above.
+  static void check_point_mean_partners(std::uint64_t most, const char* where) {
+    if (most < kMaxPointMeanPartners) return;
+    throw Error("OpenCL: " + std::to_string(most) + " points lie " + where + ", " +
+                std::to_string(kMaxPointMeanPartners) +
+                " or more, which the per-point mean's exact sums do not allow; use a smaller "
+                "radius or thin the log (--thin)");
   }
 
   // KernelSums of reduced partials: the sum in the kernels' unit times the peak.
@@ -675,6 +717,8 @@ class OpenClBackend final : public CostBackend {
               second_capacity_ = 0, partial_fixed_capacity_ = 0, partial_counts_capacity_ = 0;
   const PairList* uploaded_list_ = nullptr;
   std::uint64_t uploaded_version_ = 0;
+  const PairList* counted_list_ = nullptr;  // most_listed_partners' last list
+  std::uint64_t counted_version_ = 0, counted_most_ = 0;
   std::vector<cl_ulong> host_fixed_;
   std::vector<cl_uint> host_counts_;
 };
