@@ -278,7 +278,7 @@ int main(int argc, char** argv) {
   const auto unless = [](bool is_default, const std::string& text) {
     return is_default ? std::string() : text;
   };
-  const std::string radius_note = unless(radius == 0, ", radius " + std::to_string(radius) + " m");
+  const std::string radius_note = unless(radius == 0, ", radius " + format_g(radius) + " m");
   const std::string noise_seed_note =
       unless(noise_seed == 0, " (noise seed " + std::to_string(noise_seed) + ")");
   const std::string search_note =
