@@ -140,17 +140,8 @@ inline REALV gap_to_cell_v(const REALV v, const long c, const REAL lo, const REA
 // is met once over all points; with `partners`, each partner's end of its pairs is added to it
 // there. Without point covariances (isotropic) every pair has S = s2 I, so its term is
 // exp(-d^2 / (2 s2)).
-inline void visit_group(const Points* points, const Grid* grid, const uint first,
-                        const uint count, __global const uint* point_cell,
-                        const Partners* partners, Lanes* sums) {
-  // Private copies: the compiler cannot tell the partners' global sums from memory behind these
-  // pointers, and would reload and store them around every atomic (1.3-1.5x, bench/RESULTS.md).
-  const Points pts_copy = *points;
-  const Grid g_copy = *grid;
-  Lanes lanes = *sums;
-  const Points* pts = &pts_copy;
-  const Grid* g = &g_copy;
-  Lanes* acc = &lanes;
+inline void visit_group(const Points* pts, const Grid* g, const uint first, const uint count,
+                        __global const uint* point_cell, const Partners* partners, Lanes* acc) {
   __global ulong* const partner_sums = partners ? partners->sums : 0;
   const uint n = pts->stride;
   __global const REAL* p = pts->p;
@@ -199,8 +190,7 @@ inline void visit_group(const Points* points, const Grid* grid, const uint first
     for (uint j = b; j < e; ++j) {
       const REALV dx = px - p[j], dy = py - p[n + j], dz = pz - p[2 * n + j];
       const REALV d2 = dx * dx + dy * dy + dz * dz;
-      LONGV ok = valid & (d2 <= r2) &
-                 TO_LONGV((UINTV)j > self);
+      LONGV ok = valid & (d2 <= r2) & TO_LONGV((UINTV)j > self);
       if (pts->min_gap > 0) {
         ok &= TO_LONGV(abs_diff(scan_i, (UINTV)pts->scan[j]) >= (UINTV)pts->min_gap);
       }
@@ -226,7 +216,6 @@ inline void visit_group(const Points* points, const Grid* grid, const uint first
 #endif
     }
   }
-  *sums = lanes;
 }
 
 inline Points make_points(__global const REAL* p, __global const REAL* cov,
