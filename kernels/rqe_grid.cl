@@ -194,7 +194,10 @@ inline void visit_group(const Points* pts, const Grid* g, const uint first, cons
       if (pts->min_gap > 0) {
         ok &= TO_LONGV(abs_diff(scan_i, (UINTV)pts->scan[j]) >= (UINTV)pts->min_gap);
       }
-      if (!pts->isotropic && !any(ok)) continue;
+      // A candidate no lane counts is skipped, except for the isotropic sum without a scan gap:
+      // there some lane nearly always counts, and the branch cost more than it saved; with a
+      // gap, the near scans' candidates make it pay (1.1-1.2x, bench/RESULTS.md).
+      if ((!pts->isotropic || pts->min_gap > 0) && !any(ok)) continue;
       REALV gv;
       if (pts->isotropic) {
         gv = exp_nonpositive_v(d2 * minus_half_inv_s2);
