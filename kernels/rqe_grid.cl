@@ -73,15 +73,11 @@ inline void add_terms(const Points* pts, Lanes* acc, const REALV d2, const LONGV
   acc->count -= ok;  // true lanes are -1
 }
 
-// The sum of a vector's lanes (by halving for the widths of the host, 8 and 16).
+// The sum of a vector's lanes (by halving at the host's width, 16).
 inline ulong lane_sum(const ULONGV v) {
 #if VW == 16
   const ulong8 v8 = v.lo + v.hi;
   const ulong4 a = v8.lo + v8.hi;
-  const ulong2 b = a.lo + a.hi;
-  return b.x + b.y;
-#elif VW == 8
-  const ulong4 a = v.lo + v.hi;
   const ulong2 b = a.lo + a.hi;
   return b.x + b.y;
 #else
@@ -92,12 +88,6 @@ inline ulong lane_sum(const ULONGV v) {
   return s;
 #endif
 }
-
-// Where a visit adds the partner's end of its pairs (grid_point_sums): two sums per point, as
-// pair_point_sums.
-typedef struct {
-  __global ulong* sums;
-} Partners;
 
 // The grid's geometry: cell (cx, cy, cz) spans [lo + (c - reach) h, lo + (c - reach + 1) h) on
 // each axis (h = r / reach without a skin), with the sorted cell keys and each cell's
@@ -137,12 +127,12 @@ inline REALV gap_to_cell_v(const REALV v, const long c, const REAL lo, const REA
 // most one apart in x), one point per lane: they share their rows, so each row is set up and read
 // once for all of them (on sparse logs, with rows of a few points, the set-up was most of the
 // work of one work-item per point). Only partners after each point in cell order, so each pair
-// is met once over all points; with `partners`, each partner's end of its pairs is added to it
-// there. Without point covariances (isotropic) every pair has S = s2 I, so its term is
+// is met once over all points; with `partner_sums` (two per point, as pair_point_sums), each
+// partner's end of its pairs is added to it there. Without point covariances (isotropic) every pair has S = s2 I, so its term is
 // exp(-d^2 / (2 s2)).
 inline void visit_group(const Points* pts, const Grid* g, const uint first, const uint count,
-                        __global const uint* point_cell, const Partners* partners, Lanes* acc) {
-  __global ulong* const partner_sums = partners ? partners->sums : 0;
+                        __global const uint* point_cell, __global ulong* partner_sums,
+                        Lanes* acc) {
   const uint n = pts->stride;
   __global const REAL* p = pts->p;
   const UINTV lane = XCAT(convert_uint, VW)(VLOAD(0, kLanes));
@@ -251,10 +241,10 @@ typedef struct {
 } PointSums;
 
 inline void group_point_sums(const Grid* grid, const Points* pts, const uint2 group,
-                             __global const uint* point_cell, const Partners* partners,
+                             __global const uint* point_cell, __global ulong* partner_sums,
                              PointSums* out) {
   Lanes acc = {0, 0, 0, 0};
-  visit_group(pts, grid, group.x, group.y, point_cell, partners, &acc);
+  visit_group(pts, grid, group.x, group.y, point_cell, partner_sums, &acc);
   long counts[VW];
   VSTORE(acc.sum, 0, out->sum);
   VSTORE(acc.weight, 0, out->weight);
@@ -316,10 +306,9 @@ __kernel __attribute__((reqd_work_group_size(WG, 1, 1))) void grid_point_sums(
   if (gid >= n_groups) return;
   const Points pts = make_points(p, cov, scan, stride, r2, s2, min_gap, isotropic, taper);
   const Grid grid = make_grid(lo_y, lo_z, h, move, reach, cell_keys, rows, x0);
-  const Partners partners = {point_sums};
   const uint2 group = groups[gid];
   PointSums point;
-  group_point_sums(&grid, &pts, group, point_cell, &partners, &point);
+  group_point_sums(&grid, &pts, group, point_cell, point_sums, &point);
   for (uint l = 0; l < group.y; ++l) {
     const uint i = group.x + l;
     point_counts[i] = point.count[l];  // its only writer
