@@ -62,6 +62,7 @@ int main(int argc, char** argv) {
   double range_noise = 0.05;
   std::string seed_list;
   std::uint32_t noise_seed = 0;
+  double highpass = 0;
   int restarts = CalibrateOptions{}.restarts, coarse_restarts = -1;
   double xtol = CalibrateOptions{}.xtol;
   std::uint32_t min_scan_gap = CostOptions{}.min_scan_gap;
@@ -100,6 +101,10 @@ int main(int argc, char** argv) {
   app.add_option("--noise-seed", noise_seed,
                  "Seed of the simulated noise for every run (0: each run's own seed): the same "
                  "trajectories under another noise draw")
+      ->capture_default_str();
+  app.add_option("--pose-noise-highpass", highpass,
+                 "Research: remove the pose noise's slow part, a Gaussian moving average of this "
+                 "std deviation, s (0: white noise, the paper's)")
       ->capture_default_str();
   app.add_flag("--fix-scale", fix_scale, "Hold the scale at its truth (6-DoF)");
   app.add_option("--max-errors", max_errors,
@@ -188,6 +193,7 @@ int main(int argc, char** argv) {
       sim.pose_noise_pos = noise_pos;
       sim.pose_noise_rot = deg2rad(noise_rot_deg);
       sim.range_noise = range_noise;
+      sim.pose_noise_highpass = highpass;
       const SimLog log = simulate(sim);
       const LidarLog raw = log.lidar_log();
       const LidarLog scans = raw.prepared(deg2rad(smooth_ranges_deg), thin);
@@ -280,7 +286,9 @@ int main(int argc, char** argv) {
   };
   const std::string radius_note = unless(radius == 0, ", radius " + format_g(radius) + " m");
   const std::string noise_seed_note =
-      unless(noise_seed == 0, " (noise seed " + std::to_string(noise_seed) + ")");
+      unless(noise_seed == 0, " (noise seed " + std::to_string(noise_seed) + ")") +
+      unless(highpass == 0,
+             " less its slow part (a moving average of std " + format_g(highpass) + " s)");
   const std::string search_note =
       unless(restarts == CalibrateOptions{}.restarts, ", restarts " + std::to_string(restarts)) +
       unless(xtol == CalibrateOptions{}.xtol, ", xtol " + format_g(xtol)) +

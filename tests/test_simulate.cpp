@@ -105,6 +105,9 @@ TEST(SimOptions, RejectsBadFieldsByName) {
   o = SimOptions();
   o.init_scale = 1;
   expect_invalid(o, "init_scale");
+  o = SimOptions();
+  o.pose_noise_highpass = -1;
+  expect_invalid(o, "pose_noise_highpass");
 }
 
 // ---- Counts, fields and clocks ----
@@ -467,6 +470,46 @@ TEST(Simulate, NoiseHasTheRequestedSpread) {
   EXPECT_NEAR(mean(drot), 0, deg2rad(0.02));
   EXPECT_NEAR(rms(drange), 0.03, 0.001);
   EXPECT_NEAR(mean(drange), 0, 0.001);
+}
+
+// The research option keeps the white draw's fast part only: the same draw, its four-second
+// means (the slow part, which a pose smoother cannot tell from motion) mostly gone, its spread
+// kept.
+TEST(Simulate, HighpassNoiseLosesItsSlowPart) {
+  SimOptions white;
+  white.duration = 40;
+  white.beam_step = deg2rad(2);
+  white.pose_noise_rot = 0;
+  SimOptions fast = white;
+  fast.pose_noise_highpass = 0.5;
+  SimOptions c = noise_free("room");
+  c.duration = white.duration;
+  c.beam_step = white.beam_step;
+  const SimLog a = simulate(white), b = simulate(fast), clean = simulate(c);
+  ASSERT_EQ(a.poses.size(), clean.poses.size());
+  ASSERT_EQ(b.poses.size(), clean.poses.size());
+  const std::size_t window = 800;  // 4 s at 200 Hz
+  std::vector<double> da, db, slow_a, slow_b;
+  for (std::size_t begin = 0; begin + window <= clean.poses.size(); begin += window) {
+    Eigen::Vector3d sum_a = Eigen::Vector3d::Zero(), sum_b = sum_a;
+    for (std::size_t j = begin; j < begin + window; ++j) {
+      const Eigen::Vector3d ea = a.poses[j].t_G_C - clean.poses[j].t_G_C;
+      const Eigen::Vector3d eb = b.poses[j].t_G_C - clean.poses[j].t_G_C;
+      sum_a += ea;
+      sum_b += eb;
+      for (int k = 0; k < 3; ++k) {
+        da.push_back(ea[k]);
+        db.push_back(eb[k]);
+      }
+    }
+    for (int k = 0; k < 3; ++k) {
+      slow_a.push_back(sum_a[k] / window);
+      slow_b.push_back(sum_b[k] / window);
+    }
+  }
+  EXPECT_NEAR(rms(db), rms(da), 0.02 * rms(da));  // the slow part is a sliver of the power
+  EXPECT_NEAR(rms(slow_a), 0.05 / std::sqrt(800.0), 0.0006);  // white: sigma / sqrt(n)
+  EXPECT_LT(rms(slow_b), 0.4 * rms(slow_a));  // 0.24 in expectation (box and Gaussian spectra)
 }
 
 TEST(Simulate, MotionStaysWithinItsAmplitudes) {

@@ -646,6 +646,25 @@ std::string num(double v) {
 bool positive(double v) { return std::isfinite(v) && v > 0; }
 bool non_negative(double v) { return std::isfinite(v) && v >= 0; }
 
+// Subtracts from a sequence its Gaussian moving average of std `width` samples (truncated at 4
+// std, renormalised at the ends): the white noise keeps only what lies above the average's band.
+void remove_slow_part(double width, std::vector<Eigen::Vector3d>* v) {
+  const long n = static_cast<long>(v->size()), half = static_cast<long>(std::ceil(4 * width));
+  std::vector<double> w(static_cast<std::size_t>(half + 1));
+  for (long k = 0; k <= half; ++k) w[k] = std::exp(-0.5 * (k / width) * (k / width));
+  std::vector<Eigen::Vector3d> slow(v->size());
+  for (long i = 0; i < n; ++i) {
+    Eigen::Vector3d sum = Eigen::Vector3d::Zero();
+    double total = 0;
+    for (long j = std::max(0L, i - half); j <= std::min(n - 1, i + half); ++j) {
+      sum += w[std::abs(i - j)] * (*v)[j];
+      total += w[std::abs(i - j)];
+    }
+    slow[i] = sum / total;
+  }
+  for (long i = 0; i < n; ++i) (*v)[i] -= slow[i];
+}
+
 }  // namespace
 
 bool SimOptions::IsValid(std::string* why) const {
@@ -682,6 +701,9 @@ bool SimOptions::IsValid(std::string* why) const {
   }
   if (!non_negative(pose_noise_rot)) {
     return fail("pose_noise_rot must be >= 0 rad, got " + num(pose_noise_rot));
+  }
+  if (!non_negative(pose_noise_highpass)) {
+    return fail("pose_noise_highpass must be >= 0 s, got " + num(pose_noise_highpass));
   }
   if (!non_negative(motion_translation)) {
     return fail("motion_translation must be >= 0 m, got " + num(motion_translation));
@@ -772,16 +794,25 @@ SimLog simulate(const SimOptions& options) {
   const long j_begin = -static_cast<long>(std::ceil(extra * options.pose_rate));
   const long j_end = static_cast<long>(std::ceil((options.duration + extra) * options.pose_rate));
   Rng pose_rng(options.noise_seed_used(), kPoseNoiseStream);
-  log.poses.reserve(static_cast<std::size_t>(j_end - j_begin + 1));
+  const std::size_t n_poses = static_cast<std::size_t>(j_end - j_begin + 1);
+  std::vector<Vector3d> noise_t(n_poses), noise_w(n_poses);
+  for (std::size_t k = 0; k < n_poses; ++k) {
+    for (int a = 0; a < 3; ++a) noise_t[k][a] = options.pose_noise_pos * pose_rng.normal();
+    for (int a = 0; a < 3; ++a) noise_w[k][a] = options.pose_noise_rot * pose_rng.normal();
+  }
+  if (options.pose_noise_highpass > 0) {
+    remove_slow_part(options.pose_noise_highpass * options.pose_rate, &noise_t);
+    remove_slow_part(options.pose_noise_highpass * options.pose_rate, &noise_w);
+  }
+  log.poses.reserve(n_poses);
   Eigen::Quaterniond previous(1, 0, 0, 0);
   for (long j = j_begin; j <= j_end; ++j) {
     const double T = static_cast<double>(j) / options.pose_rate;
     Matrix3d R_G_C;
     Vector3d t_G_C;
     motion.at(T, &R_G_C, &t_G_C);
-    Vector3d dt, dw;
-    for (int a = 0; a < 3; ++a) dt[a] = options.pose_noise_pos * pose_rng.normal();
-    for (int a = 0; a < 3; ++a) dw[a] = options.pose_noise_rot * pose_rng.normal();
+    const Vector3d& dt = noise_t[static_cast<std::size_t>(j - j_begin)];
+    const Vector3d& dw = noise_w[static_cast<std::size_t>(j - j_begin)];
     Pose pose;
     pose.stamp = T;
     pose.q_G_C = Eigen::Quaterniond(exp_so3(dw) * R_G_C).normalized();

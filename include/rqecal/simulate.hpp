@@ -38,6 +38,9 @@ struct SimOptions {
   double pose_rate = 200;              // Hz
   double pose_noise_pos = 0.05;        // m, Gaussian per axis, before scaling
   double pose_noise_rot = deg2rad(1);  // rad, Gaussian per axis, R = Exp(noise) R_true
+  // Research: with S > 0 the pose noise loses its slow part, a Gaussian moving average of std S
+  // seconds subtracted from the white draw (what no smoother can tell from motion); 0: white.
+  double pose_noise_highpass = 0;
 
   // Platform motion: sums of sinusoids about the world's free centre.
   double motion_translation = 1.0;       // m, amplitude per axis (z uses a third of it)
