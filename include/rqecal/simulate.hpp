@@ -39,7 +39,8 @@ struct SimOptions {
   double pose_noise_pos = 0.05;        // m, Gaussian per axis, before scaling
   double pose_noise_rot = deg2rad(1);  // rad, Gaussian per axis, R = Exp(noise) R_true
   // Research: with S > 0 the pose noise loses its slow part, a Gaussian moving average of std S
-  // seconds subtracted from the white draw (what no smoother can tell from motion); 0: white.
+  // seconds subtracted from the white draw, to tell which of its frequencies move the calibration
+  // (docs/cost.md); 0: white, the paper's.
   double pose_noise_highpass = 0;
 
   // Platform motion: sums of sinusoids about the world's free centre.
