@@ -128,8 +128,8 @@ inline REALV gap_to_cell_v(const REALV v, const long c, const REAL lo, const REA
 // once for all of them (on sparse logs, with rows of a few points, the set-up was most of the
 // work of one work-item per point). Only partners after each point in cell order, so each pair
 // is met once over all points; with `partner_sums` (two per point, as pair_point_sums), each
-// partner's end of its pairs is added to it there. Without point covariances (isotropic) every pair has S = s2 I, so its term is
-// exp(-d^2 / (2 s2)).
+// partner's end of its pairs is added to it there. Without point covariances (isotropic) every
+// pair has S = s2 I, so its term is exp(-d^2 / (2 s2)).
 inline void visit_group(const Points* pts, const Grid* g, const uint first, const uint count,
                         __global const uint* point_cell, __global ulong* partner_sums,
                         Lanes* acc) {

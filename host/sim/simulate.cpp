@@ -801,8 +801,9 @@ SimLog simulate(const SimOptions& options) {
     for (int a = 0; a < 3; ++a) noise_w[k][a] = options.pose_noise_rot * pose_rng.normal();
   }
   if (options.pose_noise_highpass > 0) {
-    remove_slow_part(options.pose_noise_highpass * options.pose_rate, &noise_t);
-    remove_slow_part(options.pose_noise_highpass * options.pose_rate, &noise_w);
+    const double width = options.pose_noise_highpass * options.pose_rate;  // samples
+    remove_slow_part(width, &noise_t);
+    remove_slow_part(width, &noise_w);
   }
   log.poses.reserve(n_poses);
   Eigen::Quaterniond previous(1, 0, 0, 0);
