@@ -516,6 +516,27 @@ TEST(OpenCl, SumsAreTheSameBitsInAnyOrder) {
   }
 }
 
+// Clouds of 100,000 points or more are sorted into cells by a radix sort of the cells' indices,
+// then by x within each cell; rows of more than 64 points are binary-searched in x, so a wrong
+// order would lose pairs. The FLANN pair list, which sorts nothing, is the oracle: the same pairs
+// and the same bits, for the paper's sum and the per-point mean.
+TEST(OpenCl, LargeCloudsSortedInCellsKeepEveryPair) {
+  WorldCloud cloud = random_cloud(120000, false, 5);
+  for (auto& p : cloud.p_G) p.z() *= 0.1;  // a slab 2 cm thick: rows of ~100 points
+  PairList pairs;
+  radius_pairs(cloud.p_G, 0.02, &pairs);
+  for (KernelParams params : {KernelParams{0.02, 0.01}, KernelParams{0.02, 0.01, 2, true, true}}) {
+    SCOPED_TRACE(testing::Message() << "per point " << params.per_point);
+    const KernelSums grid = make_opencl_backend()->grid_sum(cloud, params);
+    const KernelSums list = make_opencl_backend()->sum(cloud, pairs, params);
+    ASSERT_GT(list.pairs, 3000000u);
+    EXPECT_EQ(grid.pairs, list.pairs);
+    EXPECT_EQ(grid.pair_sum, list.pair_sum);
+    EXPECT_EQ(grid.weight_sum, list.weight_sum);
+    EXPECT_EQ(grid.self_sum, list.self_sum);
+  }
+}
+
 // The device grid's default skin is kept on a sparse cloud and dropped on a dense one, after the
 // first evaluation; either way the costs are those of no skin, to the bit.
 TEST(OpenCl, DefaultSkinOnlyOnSparseClouds) {

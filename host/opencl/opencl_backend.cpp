@@ -172,6 +172,9 @@ struct CellGrid {
     }
   };
   std::vector<Entry> order;         // by cell, then x, then point: each row of cells ascends in x
+  // sort_entries' buffers, kept between builds.
+  std::vector<Entry> radix_scratch;
+  std::vector<std::uint64_t> packed, packed_scratch;
   std::size_t stride = 0;           // points + kVectorWidth
   std::vector<double> p, cov;       // in cell order
   std::vector<cl_uint> scan;        // in cell order, padded
@@ -200,12 +203,21 @@ struct CellGrid {
 
   // Cells of edge (radius + skin) / cell_reach (skin >= 0).
   void build(const WorldCloud& cloud, double radius, double skin, int cell_reach) {
-    lo = cloud.p_G.front();
-    Eigen::Vector3d hi = lo;
-    for (const auto& x : cloud.p_G) {
-      lo = lo.cwiseMin(x);
-      hi = hi.cwiseMax(x);
-    }
+    const std::size_t n_points = cloud.size();
+    const bool parallel = n_points >= kParallelPoints;
+    Eigen::Vector3d half_lo[2] = {cloud.p_G.front(), cloud.p_G.front()};
+    Eigen::Vector3d half_hi[2] = {half_lo[0], half_lo[0]};
+    in_two_halves(n_points, parallel, [&](std::size_t begin, std::size_t end) {
+      Eigen::Vector3d low = cloud.p_G[begin], high = low;  // locals: the halves share a line
+      for (std::size_t i = begin; i < end; ++i) {
+        low = low.cwiseMin(cloud.p_G[i]);
+        high = high.cwiseMax(cloud.p_G[i]);
+      }
+      half_lo[begin == 0 ? 0 : 1] = low;
+      half_hi[begin == 0 ? 0 : 1] = high;
+    });
+    lo = half_lo[0].cwiseMin(half_lo[1]);
+    const Eigen::Vector3d hi = half_hi[0].cwiseMax(half_hi[1]);
     const double limit = static_cast<double>((1ULL << kKeyBits) - 2);
     reach = cell_reach;
     h = (radius + skin) / reach;
@@ -216,22 +228,31 @@ struct CellGrid {
     built_radius = radius;
     built_skin = skin;
     built_at.set(cloud, skin);
-    order.resize(cloud.size());
-    for (std::size_t i = 0; i < cloud.size(); ++i) {
-      // + reach keeps the rows below a cell non-negative (rqe_grid.cl: cell c spans from
-      // lo + (c - reach) h).
-      const Eigen::Vector3d c = ((cloud.p_G[i] - lo).array() / h).floor() + reach;
-      if (!(c.maxCoeff() < limit)) {
-        throw Error(
-            "OpenCL grid: the cloud spans more than 2^21 cells of the radius per axis; "
-            "use a larger radius or the FLANN pair list (--neighbours flann)");
+    order.resize(n_points);
+    bool outside[2] = {false, false};
+    in_two_halves(n_points, parallel, [&](std::size_t begin, std::size_t end) {
+      for (std::size_t i = begin; i < end; ++i) {
+        // + reach keeps the rows below a cell non-negative (rqe_grid.cl: cell c spans from
+        // lo + (c - reach) h).
+        const Eigen::Vector3d c = ((cloud.p_G[i] - lo).array() / h).floor() + reach;
+        if (!(c.maxCoeff() < limit)) {
+          outside[begin == 0 ? 0 : 1] = true;
+          return;
+        }
+        const auto key = (static_cast<std::uint64_t>(c.z()) << (2 * kKeyBits)) |
+                         (static_cast<std::uint64_t>(c.y()) << kKeyBits) |
+                         static_cast<std::uint64_t>(c.x());
+        order[i] = {key, cloud.p_G[i].x(), static_cast<std::uint32_t>(i)};
       }
-      const auto key = (static_cast<std::uint64_t>(c.z()) << (2 * kKeyBits)) |
-                       (static_cast<std::uint64_t>(c.y()) << kKeyBits) |
-                       static_cast<std::uint64_t>(c.x());
-      order[i] = {key, cloud.p_G[i].x(), static_cast<std::uint32_t>(i)};
+    });
+    if (outside[0] || outside[1]) {
+      throw Error(
+          "OpenCL grid: the cloud spans more than 2^21 cells of the radius per axis; "
+          "use a larger radius or the FLANN pair list (--neighbours flann)");
     }
-    sort_in_two_halves(&order);
+    const Eigen::Vector3d cells = ((hi - lo).array() / h).floor() + 1;
+    sort_entries(&order, static_cast<std::uint64_t>(cells.x()),
+                 static_cast<std::uint64_t>(cells.y()), static_cast<std::uint64_t>(cells.z()));
     stride = cloud.size() + kVectorWidth;
     scan.assign(stride, 0);
     cell_keys.clear();
@@ -296,8 +317,64 @@ struct CellGrid {
     next_reach = reach == 1 ? (crowd >= 100 ? 2 : 1) : (crowd < 15 ? 1 : reach);
   }
 
-  // The OpenCL device waits while the host sorts (on PoCL it is the same CPU), so two threads
-  // sort a half each. The order is total: the same result on every run and any thread count.
+  // Sorts the entries by key, then x, then point, for cells of nx by ny by nz: a stable radix
+  // sort of (the cell's index in the grid's box, point) packed in 64 bits, 11 bits a pass (2
+  // passes on the simulated room), then each cell's few points by x, two threads taking a half
+  // of the cells (std::sort of the entries took 58 ms of a 1 M-point build, bench/RESULTS.md).
+  // The order is total: the same on every run and thread count.
+  void sort_entries(std::vector<Entry>* entries, std::uint64_t nx, std::uint64_t ny,
+                    std::uint64_t nz) {
+    auto& v = *entries;
+    int bits = 0;
+    while (bits < 64 && (nx * ny * nz - 1) >> bits != 0) ++bits;
+    if (v.size() < 100000 || bits > 32) {
+      sort_in_two_halves(entries);
+      return;
+    }
+    const std::uint64_t base = static_cast<std::uint64_t>(reach), mask = (1ULL << kKeyBits) - 1;
+    packed.resize(v.size());
+    packed_scratch.resize(v.size());
+    for (std::size_t i = 0; i < v.size(); ++i) {  // v is in point order here
+      const std::uint64_t key = v[i].key;
+      const std::uint64_t index =
+          (((key >> (2 * kKeyBits)) - base) * ny + (((key >> kKeyBits) & mask) - base)) * nx +
+          ((key & mask) - base);
+      packed[i] = index << 32 | v[i].point;
+    }
+    constexpr int kDigitBits = 11;
+    constexpr std::size_t kBuckets = std::size_t{1} << kDigitBits;
+    std::vector<std::size_t> start(kBuckets + 1);
+    for (int shift = 32; shift < 32 + bits; shift += kDigitBits) {
+      std::fill(start.begin(), start.end(), 0);
+      for (const std::uint64_t x : packed) ++start[((x >> shift) & (kBuckets - 1)) + 1];
+      for (std::size_t d = 0; d < kBuckets; ++d) start[d + 1] += start[d];
+      for (const std::uint64_t x : packed)
+        packed_scratch[start[(x >> shift) & (kBuckets - 1)]++] = x;
+      packed.swap(packed_scratch);
+    }
+    radix_scratch.swap(v);  // the entries in point order
+    v.resize(radix_scratch.size());
+    std::size_t middle = v.size() / 2;  // on a cell boundary
+    while (middle > 0 && middle < v.size() && packed[middle] >> 32 == packed[middle - 1] >> 32) {
+      ++middle;
+    }
+    in_two_halves(v.size(), true, [&](std::size_t half_begin, std::size_t) {
+      const std::size_t begin = half_begin == 0 ? 0 : middle,
+                        end = half_begin == 0 ? middle : v.size();
+      for (std::size_t n = begin; n < end; ++n) v[n] = radix_scratch[packed[n] & 0xffffffffu];
+      for (std::size_t a = begin; a < end;) {
+        std::size_t b = a + 1;
+        while (b < end && v[b].key == v[a].key) ++b;
+        if (b - a > 1) {
+          std::sort(v.begin() + static_cast<std::ptrdiff_t>(a),
+                    v.begin() + static_cast<std::ptrdiff_t>(b));
+        }
+        a = b;
+      }
+    });
+  }
+
+  // The fallback for very large boxes: two threads sort a half each, then merge.
   static void sort_in_two_halves(std::vector<Entry>* entries) {
     auto& v = *entries;
     if (v.size() < 100000) {
@@ -333,27 +410,41 @@ struct CellGrid {
     const std::size_t n_cells = cell_keys.size();
     const int side = 2 * reach + 1, n_rows = side * side;
     rows.resize(n_rows * n_cells);
+    std::vector<std::int64_t> offsets(n_rows);
     for (int k = 0; k < n_rows; ++k) {
-      const std::int64_t offset = (static_cast<std::int64_t>(k / side - reach) << (2 * kKeyBits)) +
-                                  (static_cast<std::int64_t>(k % side - reach) << kKeyBits);
-      std::size_t first = 0, last = 0;
-      for (std::size_t c = 0; c < n_cells; ++c) {
-        const std::uint64_t low = cell_keys[c] + offset - reach,
-                            high = cell_keys[c] + offset + reach;
-        while (first < n_cells && cell_keys[first] < low) ++first;
-        last = std::max(last, first);
-        while (last < n_cells && cell_keys[last] <= high) ++last;
-        rows[n_rows * c + k] = {{cell_start[first], cell_start[last]}};
-      }
+      offsets[k] = (static_cast<std::int64_t>(k / side - reach) << (2 * kKeyBits)) +
+                   (static_cast<std::int64_t>(k % side - reach) << kKeyBits);
     }
-    most_candidates = 0;
-    for (std::size_t c = 0; c < n_cells; ++c) {
-      std::uint64_t candidates = 0;
-      for (int k = 0; k < n_rows; ++k) {
-        candidates += rows[n_rows * c + k].s[1] - rows[n_rows * c + k].s[0];
-      }
-      most_candidates = std::max(most_candidates, candidates);
-    }
+    std::uint64_t most[2] = {0, 0};
+    // Two threads sweep a half of the cells each, from where a sweep from the first cell would be.
+    in_two_halves(
+        n_cells, order.size() >= kParallelPoints, [&](std::size_t begin, std::size_t end) {
+          std::vector<std::size_t> first(n_rows), last(n_rows);
+          for (int k = 0; k < n_rows && begin < end; ++k) {
+            const std::uint64_t low = cell_keys[begin] + offsets[k] - reach;
+            first[k] = static_cast<std::size_t>(
+                std::lower_bound(cell_keys.begin(), cell_keys.end(), low) - cell_keys.begin());
+            last[k] = first[k];
+          }
+          std::uint64_t most_here = 0;
+          for (std::size_t c = begin; c < end; ++c) {
+            std::uint64_t candidates = 0;
+            for (int k = 0; k < n_rows; ++k) {
+              const std::uint64_t low = cell_keys[c] + offsets[k] - reach,
+                                  high = cell_keys[c] + offsets[k] + reach;
+              std::size_t& f = first[k];
+              std::size_t& l = last[k];
+              while (f < n_cells && cell_keys[f] < low) ++f;
+              l = std::max(l, f);
+              while (l < n_cells && cell_keys[l] <= high) ++l;
+              rows[n_rows * c + k] = {{cell_start[f], cell_start[l]}};
+              candidates += cell_start[l] - cell_start[f];
+            }
+            most_here = std::max(most_here, candidates);
+          }
+          most[begin == 0 ? 0 : 1] = most_here;
+        });
+    most_candidates = std::max(most[0], most[1]);
   }
 };
 
