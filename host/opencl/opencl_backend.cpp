@@ -334,12 +334,18 @@ struct CellGrid {
     const std::uint64_t base = static_cast<std::uint64_t>(reach), mask = (1ULL << kKeyBits) - 1;
     packed.resize(v.size());
     packed_scratch.resize(v.size());
+    std::uint64_t most = 0;
     for (std::size_t i = 0; i < v.size(); ++i) {  // v is in point order here
       const std::uint64_t key = v[i].key;
       const std::uint64_t index =
           (((key >> (2 * kKeyBits)) - base) * ny + (((key >> kKeyBits) & mask) - base)) * nx +
           ((key & mask) - base);
+      most = std::max(most, index);
       packed[i] = index << 32 | v[i].point;
+    }
+    if (most >> bits != 0) {  // a cell outside the box: cannot happen, but never sort wrongly
+      sort_in_two_halves(entries);
+      return;
     }
     constexpr int kDigitBits = 11;
     constexpr std::size_t kBuckets = std::size_t{1} << kDigitBits;
