@@ -422,9 +422,11 @@ struct CellGrid {
                    (static_cast<std::int64_t>(k % side - reach) << kKeyBits);
     }
     std::uint64_t most[2] = {0, 0};
-    // Two threads sweep a half of the cells each, from where a sweep from the first cell would be.
+    // Two threads sweep a half of the cells each, from where a sweep from the first cell would be
+    // (with two cells or more, so that the second half starts past 0).
     in_two_halves(
-        n_cells, order.size() >= kParallelPoints, [&](std::size_t begin, std::size_t end) {
+        n_cells, order.size() >= kParallelPoints && n_cells >= 2,
+        [&](std::size_t begin, std::size_t end) {
           std::vector<std::size_t> first(n_rows), last(n_rows);
           for (int k = 0; k < n_rows && begin < end; ++k) {
             const std::uint64_t low = cell_keys[begin] + offsets[k] - reach;
