@@ -355,8 +355,9 @@ void add_calibrate_command(CLI::App& app) {
       "Neighbour skin, m: the device grid (cells of radius + skin) or the FLANN pair "
       "list (pairs within radius + skin) is kept while no point moved more than "
       "skin/2, exactly, with the same result bits (default: for the grid radius / 10 on "
-      "sparse clouds, under 40 pairs per point, 1.4x faster there, and none on denser ones, "
-      "where it costs more than it saves; radius / 2 for FLANN; 0: search every evaluation)");
+      "sparse clouds, under 40 pairs per point, 1.4x faster per evaluation while kept, though "
+      "BOBYQA's steps rarely keep it, and none on denser ones, where it costs more than it "
+      "saves; radius / 2 for FLANN; 0: search every evaluation)");
   cmd->add_option("--schedule", a->schedule,
                   "Coarse kernels searched first, each from the previous result: "
                   "sigma:radius[:stride],... in m, e.g. 0.2:0.6:4,0.1:0.3:2 (then "
