@@ -163,6 +163,7 @@ std::shared_ptr<Runtime> runtime_for(const cl::Device& device, int work_group_si
 // lo + (c - reach + 1) h) per axis.
 struct CellGrid {
   static constexpr int kKeyBits = 21;  // per axis, as KEY_BITS in rqe_grid.cl
+  static constexpr std::size_t kLargeSort = 100000;  // from here two threads sort, by radix
   struct Entry {
     std::uint64_t key;
     double x;
@@ -205,16 +206,17 @@ struct CellGrid {
   void build(const WorldCloud& cloud, double radius, double skin, int cell_reach) {
     const std::size_t n_points = cloud.size();
     const bool parallel = n_points >= kParallelPoints;
-    Eigen::Vector3d half_lo[2] = {cloud.p_G.front(), cloud.p_G.front()};
-    Eigen::Vector3d half_hi[2] = {half_lo[0], half_lo[0]};
-    in_two_halves(n_points, parallel, [&](std::size_t begin, std::size_t end) {
-      Eigen::Vector3d low = cloud.p_G[begin], high = low;  // locals: the halves share a line
+    const Eigen::Vector3d& front = cloud.p_G.front();
+    Eigen::Vector3d half_lo[2] = {front, front}, half_hi[2] = {front, front};
+    in_indexed_halves(n_points, parallel, [&](int half, std::size_t begin, std::size_t end) {
+      // Locals: the halves' results share a cache line.
+      Eigen::Vector3d low = front, high = front;
       for (std::size_t i = begin; i < end; ++i) {
         low = low.cwiseMin(cloud.p_G[i]);
         high = high.cwiseMax(cloud.p_G[i]);
       }
-      half_lo[begin == 0 ? 0 : 1] = low;
-      half_hi[begin == 0 ? 0 : 1] = high;
+      half_lo[half] = low;
+      half_hi[half] = high;
     });
     lo = half_lo[0].cwiseMin(half_lo[1]);
     const Eigen::Vector3d hi = half_hi[0].cwiseMax(half_hi[1]);
@@ -230,13 +232,13 @@ struct CellGrid {
     built_at.set(cloud, skin);
     order.resize(n_points);
     bool outside[2] = {false, false};
-    in_two_halves(n_points, parallel, [&](std::size_t begin, std::size_t end) {
+    in_indexed_halves(n_points, parallel, [&](int half, std::size_t begin, std::size_t end) {
       for (std::size_t i = begin; i < end; ++i) {
         // + reach keeps the rows below a cell non-negative (rqe_grid.cl: cell c spans from
         // lo + (c - reach) h).
         const Eigen::Vector3d c = ((cloud.p_G[i] - lo).array() / h).floor() + reach;
         if (!(c.maxCoeff() < limit)) {
-          outside[begin == 0 ? 0 : 1] = true;
+          outside[half] = true;
           return;
         }
         const auto key = (static_cast<std::uint64_t>(c.z()) << (2 * kKeyBits)) |
@@ -327,7 +329,7 @@ struct CellGrid {
     auto& v = *entries;
     int bits = 0;
     while (bits < 64 && (nx * ny * nz - 1) >> bits != 0) ++bits;
-    if (v.size() < 100000 || bits > 32) {
+    if (v.size() < kLargeSort || bits > 32) {
       sort_in_two_halves(entries);
       return;
     }
@@ -364,9 +366,8 @@ struct CellGrid {
     while (middle > 0 && middle < v.size() && packed[middle] >> 32 == packed[middle - 1] >> 32) {
       ++middle;
     }
-    in_two_halves(v.size(), true, [&](std::size_t half_begin, std::size_t) {
-      const std::size_t begin = half_begin == 0 ? 0 : middle,
-                        end = half_begin == 0 ? middle : v.size();
+    in_indexed_halves(v.size(), true, [&](int half, std::size_t, std::size_t) {
+      const std::size_t begin = half == 0 ? 0 : middle, end = half == 0 ? middle : v.size();
       for (std::size_t n = begin; n < end; ++n) v[n] = radix_scratch[packed[n] & 0xffffffffu];
       for (std::size_t a = begin; a < end;) {
         std::size_t b = a + 1;
@@ -383,7 +384,7 @@ struct CellGrid {
   // The fallback for very large boxes: two threads sort a half each, then merge.
   static void sort_in_two_halves(std::vector<Entry>* entries) {
     auto& v = *entries;
-    if (v.size() < 100000) {
+    if (v.size() < kLargeSort) {
       std::sort(v.begin(), v.end());
       return;
     }
@@ -422,11 +423,10 @@ struct CellGrid {
                    (static_cast<std::int64_t>(k % side - reach) << kKeyBits);
     }
     std::uint64_t most[2] = {0, 0};
-    // Two threads sweep a half of the cells each, from where a sweep from the first cell would be
-    // (with two cells or more, so that the second half starts past 0).
-    in_two_halves(
-        n_cells, order.size() >= kParallelPoints && n_cells >= 2,
-        [&](std::size_t begin, std::size_t end) {
+    // Two threads sweep a half of the cells each, from where a sweep from the first cell would be.
+    in_indexed_halves(
+        n_cells, order.size() >= kParallelPoints,
+        [&](int half, std::size_t begin, std::size_t end) {
           std::vector<std::size_t> first(n_rows), last(n_rows);
           for (int k = 0; k < n_rows && begin < end; ++k) {
             const std::uint64_t low = cell_keys[begin] + offsets[k] - reach;
@@ -450,7 +450,7 @@ struct CellGrid {
             }
             most_here = std::max(most_here, candidates);
           }
-          most[begin == 0 ? 0 : 1] = most_here;
+          most[half] = most_here;
         });
     most_candidates = std::max(most[0], most[1]);
   }
