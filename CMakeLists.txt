@@ -47,6 +47,7 @@ add_library(rqecal
   host/cpu_backend.cpp
   host/cost.cpp
   host/calibrate.cpp
+  host/pose_correction.cpp
   host/sweep.cpp
   host/opencl/opencl_backend.cpp
   host/sim/simulate.cpp

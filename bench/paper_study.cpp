@@ -10,6 +10,7 @@
 
 #include "rqecal/calibrate.hpp"
 #include "rqecal/io.hpp"
+#include "rqecal/pose_correction.hpp"
 #include "rqecal/simulate.hpp"
 
 using namespace rqecal;
@@ -67,7 +68,8 @@ int main(int argc, char** argv) {
   double xtol = CalibrateOptions{}.xtol;
   std::uint32_t min_scan_gap = CostOptions{}.min_scan_gap;
   std::size_t coarse_stride_factor = 1;
-  std::string rounds_csv;
+  std::string rounds_csv, before_csv;
+  int correct_poses = -1;
   app.add_option("--envs", envs, "Environments, comma-separated")->capture_default_str();
   app.add_option("--seeds", seeds, "Trajectories per environment (seeds 1..N)")
       ->capture_default_str();
@@ -130,6 +132,13 @@ int main(int argc, char** argv) {
   app.add_option("--rounds-csv", rounds_csv,
                  "Also write each search round's end here: evaluations and the best result so "
                  "far in that stage, so that fewer restarts can be judged from one run");
+  app.add_option("--correct-poses", correct_poses,
+                 "Rounds of pose correction after the search (-1: as rqecal calibrate, 1 with "
+                 "pose smoothing, else 0)")
+      ->capture_default_str();
+  app.add_option("--before-csv", before_csv,
+                 "Also write each run's signed errors before the pose correction (round 0) and "
+                 "after each round here, so that one run measures the rounds paired");
   app.add_option("--out", out, "Output prefix (writes <out>.csv and <out>.md)")->required();
   CLI11_PARSE(app, argc, argv);
   std::array<double, 7> bounds;
@@ -176,6 +185,8 @@ int main(int argc, char** argv) {
       "s/run |\n|---|---|---|---|---|---|---|---|---|---|\n";
   std::string rounds =
       std::string("env,seed,stage,round,evaluations,") + kErrorHeader + ",best_cost\n";
+  std::string before = std::string("env,seed,round,") + kErrorHeader + "\n";
+  const int correction_rounds = correct_poses >= 0 ? correct_poses : (smooth > 0 ? 1 : 0);
   std::stringstream list(envs);
   std::string env;
   char buf[512];
@@ -234,8 +245,20 @@ int main(int argc, char** argv) {
       }
       CalibrationReport r;
       try {
-        r = calibrate_coarse_to_fine(scans, poses, cost_options, stages, options,
-                                     [] { return make_opencl_backend(); });
+        const double white_rotation =
+            smooth > 0 ? white_rotation_noise(log.trajectory(), poses) : 0.0;
+        const CorrectedCalibrationReport corrected = calibrate_correcting_poses(
+            scans, poses, cost_options, stages, options, [] { return make_opencl_backend(); },
+            correction_rounds, white_rotation, PoseCorrectionOptions{});
+        r = corrected.calibration;
+        std::vector<Calibration> results = {corrected.before_correction.result};
+        results.insert(results.end(), corrected.round_results.begin(),
+                       corrected.round_results.end());
+        for (std::size_t k = 0; k < results.size(); ++k) {
+          std::snprintf(buf, sizeof buf, "%s,%d,%zu,%s\n", env.c_str(), seed, k,
+                        error_fields(signed_errors(results[k], log.truth)).c_str());
+          before += buf;
+        }
       } catch (const std::exception& e) {
         std::fprintf(stderr, "%s seed %d: %s\n", env.c_str(), seed, e.what());
         return 1;
@@ -300,16 +323,17 @@ int main(int argc, char** argv) {
       buf, sizeof buf,
       "\nEach cell: rqecal mean (std) / the paper's mean absolute error. %s cost, %s "
       "cutoff, schedule %s, sigma %.3g m%s, %s, %d seeds, %.0f s logs, %.2f° beams, pose "
-      "noise %.3g m / %.3g°%s, pose smoothing %.2f s, range smoothing %.3g°, thinning %zu%s%s; "
-      "%.0f s in all.\n",
+      "noise %.3g m / %.3g°%s, pose smoothing %.2f s, pose correction %d rounds, range smoothing "
+      "%.3g°, thinning %zu%s%s; %.0f s in all.\n",
       cost.c_str(), cutoff.c_str(), schedule.c_str(), sigma, radius_note.c_str(),
       fix_scale ? "scale held (6-DoF)" : "all seven parameters", static_cast<int>(seed_ids.size()),
       duration, beam_deg, noise_pos, noise_rot_deg, noise_seed_note.c_str(), smooth,
-      smooth_ranges_deg, thin, stride_note.c_str(), search_note.c_str(), total_seconds);
+      correction_rounds, smooth_ranges_deg, thin, stride_note.c_str(), search_note.c_str(), total_seconds);
   md += buf;
   write_text_file(out + ".csv", csv);
   write_text_file(out + ".md", md);
   if (!rounds_csv.empty()) write_text_file(rounds_csv, rounds);
+  if (!before_csv.empty()) write_text_file(before_csv, before);
   std::printf("%s", md.c_str());
   return over > 0 ? 1 : 0;
 }

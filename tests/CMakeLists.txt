@@ -9,7 +9,8 @@ add_executable(rqecal_tests
   test_io.cpp
   test_cli.cpp
   test_calibrate.cpp
-  test_simulate.cpp)
+  test_simulate.cpp
+  test_pose_correction.cpp)
 target_include_directories(rqecal_tests PRIVATE ${CMAKE_CURRENT_SOURCE_DIR} ${PROJECT_SOURCE_DIR}/host)
 target_link_libraries(rqecal_tests PRIVATE rqecal GTest::gtest GTest::gtest_main)
 target_compile_definitions(rqecal_tests PRIVATE

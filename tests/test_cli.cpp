@@ -198,6 +198,12 @@ TEST(Cli, UnknownOptionsAndNamesAreRejected) {
     EXPECT_NE(r.output.find("xtol must be positive"), std::string::npos)
         << xtol << ": " << r.output;
   }
+  for (const char* rounds : {"-1", "1.5", "x", "101"}) {
+    r = run(base + "--correct-poses " + rounds);
+    EXPECT_NE(r.code, 0) << rounds;
+    EXPECT_NE(r.output.find("--correct-poses: expected auto or a whole number"), std::string::npos)
+        << rounds << ": " << r.output;
+  }
   r = run("frobnicate");
   EXPECT_NE(r.code, 0);
 }

@@ -13,6 +13,7 @@
 #include "rqecal/cost.hpp"
 #include "rqecal/error.hpp"
 #include "rqecal/io.hpp"
+#include "rqecal/pose_correction.hpp"
 #include "rqecal/simulate.hpp"
 #include "rqecal/sweep.hpp"
 
@@ -221,10 +222,16 @@ struct CostFlags {
     return static_cast<std::size_t>(k);
   }
 
-  Trajectory load_poses() const {
+  // The poses as the cost sees them; *white_rotation (when given) is the white rotation noise
+  // per pose and axis that smoothing took away, rad (0 without smoothing).
+  Trajectory load_poses(double* white_rotation = nullptr) const {
     Trajectory trajectory = load_tum_poses(poses);
     if (smooth_poses < 0) throw Error("--smooth-poses must not be negative");
-    return smooth_poses > 0 ? smooth_trajectory(trajectory, smooth_poses) : trajectory;
+    if (white_rotation) *white_rotation = 0;
+    if (!(smooth_poses > 0)) return trajectory;
+    Trajectory smoothed = smooth_trajectory(trajectory, smooth_poses);
+    if (white_rotation) *white_rotation = white_rotation_noise(trajectory, smoothed);
+    return smoothed;
   }
 
   std::unique_ptr<CostBackend> make() const {
@@ -303,7 +310,7 @@ void add_calibrate_command(CLI::App& app) {
   auto flags = std::make_shared<CostFlags>("point-mean", kSmoothPoses, kSmoothRangesDeg, "auto");
   flags->add(cmd);
   struct Args {
-    std::string init, estimate = "scale", fix, out, schedule = "auto";
+    std::string init, estimate = "scale", fix, out, schedule = "auto", correct_poses = "auto";
     CalibrateOptions options;
     double max_rotation_deg = 20, step_rotation_deg = 2, time_offset = 0, skin = -1;
     bool quiet = false;
@@ -365,6 +372,13 @@ void add_calibrate_command(CLI::App& app) {
                   "and 2x --sigma on every 8th and 4th of the returns --thin leaves; none: "
                   "--sigma only")
       ->capture_default_str();
+  cmd->add_option(
+         "--correct-poses", a->correct_poses,
+         "Rounds of slow pose-noise correction after the search: the pose rotations are "
+         "corrected with the lidar (a prior from the white rotation noise that --smooth-poses "
+         "took away, nodes every 0.25 s), then the final search is repeated on them (docs/cost.md). "
+         "auto: 1 with --smooth-poses, else 0")
+      ->capture_default_str();
   cmd->add_flag("--quiet", a->quiet, "No progress on stderr");
   cmd->callback([=] {
     CalibrateOptions options = a->options;
@@ -399,7 +413,17 @@ void add_calibrate_command(CLI::App& app) {
       for (const std::string& item : split_list(a->schedule)) stages.push_back(parse_stage(item));
     }
     const CostOptions cost_options = flags->cost_options();
-    const Trajectory trajectory = flags->load_poses();
+    int correction_rounds = flags->smooth_poses > 0 ? 1 : 0;
+    if (a->correct_poses != "auto") {
+      double k = 0;
+      if (!parse_finite(a->correct_poses, &k) || !(k >= 0) || k != std::floor(k) || k > 100) {
+        throw Error("--correct-poses: expected auto or a whole number from 0 to 100, got '" +
+                    a->correct_poses + "'");
+      }
+      correction_rounds = static_cast<int>(k);
+    }
+    double white_rotation = 0;
+    const Trajectory trajectory = flags->load_poses(&white_rotation);
     std::size_t thin_used = 1;
     const LidarLog log = flags->load_lidar(&thin_used);
     if (!a->quiet) {
@@ -415,8 +439,24 @@ void add_calibrate_command(CLI::App& app) {
     KernelStage last{cost_options.sigma, cost_options.radius};
     last.skin = a->skin;
     all_stages.push_back(last);
-    const CalibrationReport r = calibrate_coarse_to_fine(log, trajectory, cost_options, all_stages,
-                                                         options, [&] { return flags->make(); });
+    const CorrectedCalibrationReport corrected = calibrate_correcting_poses(
+        log, trajectory, cost_options, all_stages, options, [&] { return flags->make(); },
+        correction_rounds, white_rotation, PoseCorrectionOptions{});
+    const CalibrationReport& r = corrected.calibration;
+    json correction = {{"rounds", corrected.corrections.size()},
+                       {"searches_again", corrected.round_results.size()},
+                       {"white_rotation_noise_deg", rad2deg(white_rotation)}};
+    if (!corrected.corrections.empty()) {
+      const PoseCorrectionReport& last_correction = corrected.corrections.back();
+      correction["prior_std_deg"] = rad2deg(last_correction.prior_std);
+      correction["stride"] = last_correction.stride;
+      correction["rms_shift_m"] = last_correction.rms_shift;
+      correction["correction_rms_deg"] = last_correction.correction.rms_deg();
+      double seconds = 0;
+      for (const PoseCorrectionReport& c : corrected.corrections) seconds += c.seconds;
+      correction["seconds"] = seconds;
+      correction["before"] = calibration_json(corrected.before_correction.result);
+    }
     const double radius = r.radius;
     const std::unique_ptr<CostBackend> backend = flags->make();
     json schedule = json::array();
@@ -462,6 +502,7 @@ void add_calibrate_command(CLI::App& app) {
                       {"smooth_ranges_deg", flags->smooth_ranges_deg},
                       {"thin", thin_used},
                       {"schedule", schedule},
+                      {"pose_correction", correction},
                       {"neighbour_searches", r.neighbour_searches}};
     if (!a->out.empty()) write_text_file(a->out, out.dump(2) + "\n");
 
@@ -480,6 +521,14 @@ void add_calibrate_command(CLI::App& app) {
         backend->device().c_str());
     if (thin_used > 1) {
       std::printf("thinned: 1 return in %zu of each scan (--thin 1 keeps all)\n", thin_used);
+    }
+    if (!corrected.corrections.empty()) {
+      std::printf("poses corrected: %zu rounds, white rotation noise %.3g deg, correction rms %.3g "
+                  "deg, points moved %.3g mm rms%s (--correct-poses 0: off)\n",
+                  corrected.corrections.size(), rad2deg(white_rotation),
+                  corrected.corrections.back().correction.rms_deg(),
+                  1e3 * corrected.corrections.back().rms_shift,
+                  corrected.round_results.empty() ? ", too little to search again" : "");
     }
     if (!a->out.empty()) std::printf("wrote %s\n", a->out.c_str());
   });

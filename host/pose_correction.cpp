@@ -1,0 +1,425 @@
+#include "rqecal/pose_correction.hpp"
+
+#include <Eigen/Geometry>
+#include <algorithm>
+#include <chrono>
+#include <cmath>
+#include <nlopt.hpp>
+
+#include "parallel.hpp"
+#include "rqecal/cloud.hpp"
+#include "rqecal/error.hpp"
+#include "rqecal/geometry.hpp"
+#include "rqecal/neighbours.hpp"
+
+namespace rqecal {
+
+bool PoseCorrectionOptions::IsValid(std::string* why) const {
+  auto fail = [why](const std::string& m) {
+    if (why) *why = m;
+    return false;
+  };
+  if (!(node_spacing > 0) || !std::isfinite(node_spacing)) return fail("node_spacing must be > 0");
+  if (!(data_weight > 0) || !std::isfinite(data_weight)) return fail("data_weight must be > 0");
+  if (!(max_pairs >= 1)) return fail("max_pairs must be at least 1");
+  if (!(min_shift >= 0)) return fail("min_shift must not be negative");
+  if (max_evaluations < 1) return fail("max_evaluations must be at least 1");
+  return true;
+}
+
+namespace {
+
+// Node n and the weight of node n + 1 at time t.
+void node_at(const PoseCorrection& c, double t, std::size_t* n, double* a) {
+  const double last = static_cast<double>(c.theta.size() - 1);
+  const double f = std::clamp((t - c.t0) / c.spacing, 0.0, last);
+  *n = std::min(static_cast<std::size_t>(f), c.theta.size() - 2);
+  *a = f - static_cast<double>(*n);
+}
+
+Eigen::Vector3d rotation_log(const Eigen::Matrix3d& R) {
+  const Eigen::AngleAxisd aa(R);
+  return aa.angle() * aa.axis();
+}
+
+// The left Jacobian of SO(3): Exp(theta + d) = Exp(J_l(theta) d) Exp(theta) to first order.
+Eigen::Matrix3d left_jacobian(const Eigen::Vector3d& theta) {
+  const double phi = theta.norm();
+  const Eigen::Matrix3d K = skew(theta);
+  if (phi < 1e-6) return Eigen::Matrix3d::Identity() + 0.5 * K + K * K / 6;
+  return Eigen::Matrix3d::Identity() + (1 - std::cos(phi)) / (phi * phi) * K +
+         (phi - std::sin(phi)) / (phi * phi * phi) * K * K;
+}
+
+}  // namespace
+
+// Pairs come from a FLANN list within radius + skin, kept while no point moved more than skin / 2
+// (exact: each pair is tested against the radius).
+class PoseCorrectionObjective::Impl {
+ public:
+  Impl(const LidarLog& log, const Trajectory& trajectory, const Calibration& calib,
+       const CostOptions& cost_options, PoseCorrection nodes, double prior_std)
+      : log_(log),
+        trajectory_(trajectory),
+        calib_(calib),
+        gap_(cost_options.min_scan_gap),
+        sigma_(cost_options.sigma),
+        nodes_(std::move(nodes)),
+        prior_std_(prior_std) {
+    radius_ = cost_options.radius > 0 ? cost_options.radius
+                                      : cost_options.radius_stddevs * std::sqrt(2.0) * sigma_;
+    skin_ = 0.25 * radius_;
+  }
+
+  std::size_t size() const { return 3 * nodes_.theta.size(); }
+
+  PoseCorrection correction(const double* u) const {
+    PoseCorrection c = nodes_;
+    for (std::size_t n = 0; n < c.theta.size(); ++n) {
+      c.theta[n] = prior_std_ * Eigen::Vector3d(u[3 * n], u[3 * n + 1], u[3 * n + 2]);
+    }
+    return c;
+  }
+
+  // kappa is set by the first call: data_weight * P / |C| at u.
+  double operator()(const double* u, double* grad, double data_weight) {
+    const PoseCorrection c = correction(u);
+    const Trajectory corrected = c.apply(trajectory_);
+    project(log_, corrected, calib_, Matrix6d::Zero(), &cloud_);
+    if (!anchor_.holds(cloud_, skin_)) search_pairs();
+    std::size_t points = 0;
+    const double cost = point_mean(grad ? &point_gradient_ : nullptr, &points);
+    if (points == 0) throw Error("pose correction: no point has a partner within the radius");
+    if (kappa_ == 0) kappa_ = data_weight * static_cast<double>(cloud_.size()) / std::abs(cost);
+    double f = kappa_ * cost;
+    for (std::size_t k = 0; k < size(); ++k) f += 0.5 * u[k] * u[k];
+    if (grad) {
+      for (std::size_t k = 0; k < size(); ++k) grad[k] = u[k];
+      // p = s t + Exp(theta) R q, so dp/dtheta = -[p - s t]x J_l(theta), J_l the left Jacobian
+      // of SO(3), and dC/dtheta = J_l^T ((p - s t) x dC/dp).
+      std::vector<Eigen::Vector3d> origin(log_.num_scans(), Eigen::Vector3d::Zero());
+      std::vector<Eigen::Matrix3d> jacobian_t(log_.num_scans(), Eigen::Matrix3d::Identity());
+      for (std::size_t s = 0; s < log_.num_scans(); ++s) {
+        const double t = log_.stamps[s] + calib_.time_offset;
+        Eigen::Quaterniond q;
+        Eigen::Vector3d position;
+        if (corrected.interpolate(t, &q, &position)) origin[s] = calib_.scale * position;
+        jacobian_t[s] = left_jacobian(c.at(t)).transpose();
+      }
+      for (std::size_t i = 0; i < cloud_.size(); ++i) {
+        const std::uint32_t s = cloud_.scan[i];
+        std::size_t n = 0;
+        double a = 0;
+        node_at(nodes_, log_.stamps[s] + calib_.time_offset, &n, &a);
+        const Eigen::Vector3d g = kappa_ * prior_std_ * jacobian_t[s] *
+                                  (cloud_.p_G[i] - origin[s]).cross(point_gradient_[i]);
+        for (int k = 0; k < 3; ++k) {
+          grad[3 * n + k] += (1 - a) * g[k];
+          grad[3 * (n + 1) + k] += a * g[k];
+        }
+      }
+    }
+    ++evaluations_;
+    return f;
+  }
+
+  int evaluations() const { return evaluations_; }
+
+  // The rms over the points of how far the correction u moves them, m.
+  double rms_shift(const double* u) {
+    const PoseCorrection c = correction(u);
+    const Trajectory corrected = c.apply(trajectory_);
+    project(log_, corrected, calib_, Matrix6d::Zero(), &cloud_);
+    double sum = 0;
+    for (std::size_t i = 0; i < cloud_.size(); ++i) {
+      const double t = log_.stamps[cloud_.scan[i]] + calib_.time_offset;
+      Eigen::Quaterniond q;
+      Eigen::Vector3d position;
+      if (!corrected.interpolate(t, &q, &position)) continue;
+      // p = s t + Exp(theta) v0 moved from s t + v0: |Exp(theta) v0 - v0|.
+      const Eigen::Vector3d v = cloud_.p_G[i] - calib_.scale * position;
+      sum += (v - exp_so3(-c.at(t)) * v).squaredNorm();
+    }
+    return cloud_.size() > 0 ? std::sqrt(sum / static_cast<double>(cloud_.size())) : 0.0;
+  }
+
+ private:
+  void search_pairs() {
+    PairList all;
+    radius_pairs(cloud_.p_G, radius_ + skin_, &all);
+    pairs_.first.clear();
+    pairs_.second.clear();
+    for (std::size_t e = 0; e < all.size(); ++e) {
+      const std::uint32_t si = cloud_.scan[all.first[e]], sj = cloud_.scan[all.second[e]];
+      if ((si > sj ? si - sj : sj - si) < gap_) continue;
+      pairs_.first.push_back(all.first[e]);
+      pairs_.second.push_back(all.second[e]);
+    }
+    anchor_.set(cloud_, skin_);
+  }
+
+  // The point-mean cost with taper over the kept pairs, and dC/dp_i when asked:
+  //   C = -(1/P) sum_i A_i / B_i,  A_i = sum_j w_ij N_ij,  B_i = sum_j w_ij,
+  //   w = (1 - d^2/r^2)^2,  N = (4 pi sigma^2)^(-3/2) exp(-d^2 / (4 sigma^2)).
+  double point_mean(std::vector<Eigen::Vector3d>* grad, std::size_t* points) {
+    const std::size_t n = cloud_.size();
+    const double r2 = radius_ * radius_;
+    const double norm = std::pow(4 * kPi * sigma_ * sigma_, -1.5);
+    const double inv4s2 = 1 / (4 * sigma_ * sigma_);
+    // Each half of the pairs sums into its own arrays, added in a fixed order: the same bits
+    // on any machine.
+    const bool parallel = pairs_.size() >= kParallelPoints;
+    for (auto* v : {&A_, &B_}) {
+      (*v)[0].assign(n, 0.0);
+      (*v)[1].assign(parallel ? n : 0, 0.0);
+    }
+    in_indexed_halves(pairs_.size(), parallel, [&](int h, std::size_t begin, std::size_t end) {
+      std::vector<double>& A = A_[h];
+      std::vector<double>& B = B_[h];
+      for (std::size_t e = begin; e < end; ++e) {
+        const std::uint32_t i = pairs_.first[e], j = pairs_.second[e];
+        const double d2 = (cloud_.p_G[i] - cloud_.p_G[j]).squaredNorm();
+        if (d2 > r2) continue;
+        const double q = 1 - d2 / r2, w = q * q, wN = w * norm * std::exp(-d2 * inv4s2);
+        A[i] += wN;
+        B[i] += w;
+        A[j] += wN;
+        B[j] += w;
+      }
+    });
+    std::vector<double>& mean = A_[0];  // each point's mean from here on
+    std::vector<double>& weight = B_[0];
+    double sum = 0;
+    *points = 0;
+    for (std::size_t i = 0; i < n; ++i) {
+      if (parallel) {
+        mean[i] += A_[1][i];
+        weight[i] += B_[1][i];
+      }
+      if (weight[i] > 0) {
+        ++*points;
+        mean[i] /= weight[i];
+        sum += mean[i];
+      }
+    }
+    if (*points == 0) return 0;
+    const double P = static_cast<double>(*points);
+    if (grad) {
+      gradient_[0].assign(n, Eigen::Vector3d::Zero());
+      gradient_[1].assign(parallel ? n : 0, Eigen::Vector3d::Zero());
+      in_indexed_halves(pairs_.size(), parallel, [&](int h, std::size_t begin, std::size_t end) {
+        std::vector<Eigen::Vector3d>& G = gradient_[h];
+        for (std::size_t e = begin; e < end; ++e) {
+          const std::uint32_t i = pairs_.first[e], j = pairs_.second[e];
+          const Eigen::Vector3d d = cloud_.p_G[i] - cloud_.p_G[j];
+          const double d2 = d.squaredNorm();
+          if (d2 > r2) continue;
+          const double q = 1 - d2 / r2, w = q * q, N = norm * std::exp(-d2 * inv4s2);
+          const Eigen::Vector3d dw = (-4 * q / r2) * d;                   // d w / d d
+          const Eigen::Vector3d dwN = N * dw - (w * N * 2 * inv4s2) * d;  // d (w N) / d d
+          const Eigen::Vector3d gi =
+              -((dwN - mean[i] * dw) / weight[i] + (dwN - mean[j] * dw) / weight[j]) / P;
+          G[i] += gi;
+          G[j] -= gi;
+        }
+      });
+      grad->resize(n);
+      for (std::size_t i = 0; i < n; ++i) {
+        (*grad)[i] =
+            parallel ? Eigen::Vector3d(gradient_[0][i] + gradient_[1][i]) : gradient_[0][i];
+      }
+    }
+    return -sum / P;
+  }
+
+  const LidarLog& log_;
+  const Trajectory& trajectory_;
+  Calibration calib_;
+  std::uint32_t gap_;
+  double sigma_, radius_ = 0, skin_ = 0;
+  PoseCorrection nodes_;
+  double prior_std_;
+  double kappa_ = 0;
+  WorldCloud cloud_;
+  PairList pairs_;
+  SkinAnchor anchor_;
+  std::vector<double> A_[2], B_[2];              // per half of the pairs
+  std::vector<Eigen::Vector3d> gradient_[2];     // per half
+  std::vector<Eigen::Vector3d> point_gradient_;  // dC/dp_i
+  int evaluations_ = 0;
+};
+
+PoseCorrectionObjective::PoseCorrectionObjective(const LidarLog& log, const Trajectory& trajectory,
+                                                 const Calibration& calib,
+                                                 const CostOptions& cost_options,
+                                                 const PoseCorrection& nodes, double prior_std,
+                                                 double data_weight)
+    : impl_(std::make_unique<Impl>(log, trajectory, calib, cost_options, nodes, prior_std)),
+      data_weight_(data_weight) {}
+PoseCorrectionObjective::~PoseCorrectionObjective() = default;
+std::size_t PoseCorrectionObjective::size() const { return impl_->size(); }
+double PoseCorrectionObjective::operator()(const double* u, double* grad) {
+  return (*impl_)(u, grad, data_weight_);
+}
+PoseCorrection PoseCorrectionObjective::correction(const double* u) const {
+  return impl_->correction(u);
+}
+int PoseCorrectionObjective::evaluations() const { return impl_->evaluations(); }
+double PoseCorrectionObjective::rms_shift(const double* u) { return impl_->rms_shift(u); }
+
+Eigen::Vector3d PoseCorrection::at(double t) const {
+  if (theta.empty()) return Eigen::Vector3d::Zero();
+  if (theta.size() == 1) return theta[0];
+  std::size_t n = 0;
+  double a = 0;
+  node_at(*this, t, &n, &a);
+  return (1 - a) * theta[n] + a * theta[n + 1];
+}
+
+Trajectory PoseCorrection::apply(const Trajectory& trajectory) const {
+  std::vector<Pose> poses = trajectory.poses();
+  for (Pose& p : poses) {
+    p.q_G_C = Eigen::Quaterniond(exp_so3(at(p.stamp)) * p.q_G_C.toRotationMatrix()).normalized();
+  }
+  return Trajectory(std::move(poses));
+}
+
+double PoseCorrection::rms_deg() const {
+  if (theta.empty()) return 0;
+  double s = 0;
+  for (const Eigen::Vector3d& t : theta) s += t.squaredNorm();
+  return rad2deg(std::sqrt(s / (3.0 * static_cast<double>(theta.size()))));
+}
+
+double white_rotation_noise(const Trajectory& raw, const Trajectory& smoothed) {
+  if (raw.poses().size() != smoothed.poses().size()) {
+    throw Error("white_rotation_noise: the two trajectories differ in length");
+  }
+  const std::size_t n = raw.poses().size();
+  if (n < 2) return 0;
+  double s = 0;
+  for (std::size_t k = 0; k < n; ++k) {
+    const Eigen::Matrix3d R = raw.poses()[k].q_G_C.toRotationMatrix() *
+                              smoothed.poses()[k].q_G_C.toRotationMatrix().transpose();
+    s += rotation_log(R).squaredNorm();
+  }
+  return std::sqrt(s / (3.0 * static_cast<double>(n)));
+}
+
+PoseCorrectionReport estimate_pose_correction(const LidarLog& log, const Trajectory& trajectory,
+                                              const Calibration& calib,
+                                              const CostOptions& cost_options,
+                                              double rotation_noise,
+                                              const PoseCorrectionOptions& options) {
+  std::string why;
+  if (!options.IsValid(&why)) throw Error("invalid pose correction options: " + why);
+  if (options.stride < 1) throw Error("invalid pose correction options: stride must be >= 1");
+  const auto start = std::chrono::steady_clock::now();
+  if (trajectory.poses().size() < 2) throw Error("pose correction needs at least two poses");
+  PoseCorrectionReport report;
+  report.stride = options.stride;
+  PoseCorrection nodes;
+  nodes.t0 = trajectory.begin_time();
+  nodes.spacing = options.node_spacing;
+  const double span = trajectory.end_time() - trajectory.begin_time();
+  nodes.theta.assign(static_cast<std::size_t>(std::ceil(span / options.node_spacing)) + 1,
+                     Eigen::Vector3d::Zero());
+  if (nodes.theta.size() < 2) nodes.theta.resize(2, Eigen::Vector3d::Zero());
+  report.correction = nodes;
+  if (!(rotation_noise > 0)) {
+    report.termination = "no pose noise";
+    return report;
+  }
+  // The white noise averaged over one node spacing, with a margin: the smoothed noise is not
+  // white, and a node's hat function spans two spacings.
+  const double rate = static_cast<double>(trajectory.poses().size() - 1) / span;
+  report.prior_std = 1.5 * rotation_noise / std::sqrt(std::max(1.0, rate * options.node_spacing));
+
+  const LidarLog thinned = options.stride > 1 ? log.thinned(options.stride) : LidarLog{};
+  PoseCorrectionObjective objective(options.stride > 1 ? thinned : log, trajectory, calib,
+                                    cost_options, nodes, report.prior_std, options.data_weight);
+  std::vector<double> u(objective.size(), 0.0);
+  auto f = [](unsigned, const double* x, double* grad, void* data) {
+    return (*static_cast<PoseCorrectionObjective*>(data))(x, grad);
+  };
+  report.initial_objective = objective(u.data(), nullptr);
+  nlopt::opt opt(nlopt::LD_LBFGS, static_cast<unsigned>(u.size()));
+  opt.set_min_objective(f, &objective);
+  opt.set_maxeval(options.max_evaluations);
+  opt.set_ftol_rel(1e-10);
+  double value = report.initial_objective;
+  try {
+    const nlopt::result r = opt.optimize(u, value);
+    report.termination = r == nlopt::MAXEVAL_REACHED ? "maxeval reached" : "converged";
+  } catch (const nlopt::roundoff_limited&) {
+    report.termination = "roundoff limited";  // u holds the best point found
+  } catch (const std::runtime_error& e) {
+    if (dynamic_cast<const Error*>(&e)) throw;
+    report.termination = std::string("failure (") + e.what() + ")";
+  }
+  // NLopt leaves u at its best point; keep no correction if that is no better than none.
+  report.final_objective = value;
+  report.evaluations = objective.evaluations();
+  if (value < report.initial_objective) {
+    report.correction = objective.correction(u.data());
+    report.rms_shift = objective.rms_shift(u.data());
+  }
+  report.seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
+  return report;
+}
+
+CorrectedCalibrationReport calibrate_correcting_poses(
+    const LidarLog& log, const Trajectory& trajectory, const CostOptions& cost_options,
+    const std::vector<KernelStage>& stages, const CalibrateOptions& options,
+    const std::function<std::unique_ptr<CostBackend>()>& make_backend, int rounds,
+    double rotation_noise, const PoseCorrectionOptions& correction_options) {
+  if (rounds < 0) throw Error("pose correction rounds must not be negative");
+  if (stages.empty()) throw Error("a kernel schedule needs at least one stage");
+  CorrectedCalibrationReport report;
+  report.calibration =
+      calibrate_coarse_to_fine(log, trajectory, cost_options, stages, options, make_backend);
+  report.before_correction = report.calibration;
+  if (!(rotation_noise > 0)) return report;
+  const KernelStage& last = stages.back();
+  CostOptions last_cost = cost_options;
+  last_cost.sigma = last.sigma;
+  last_cost.radius = last.radius;
+  const LidarLog last_log = last.stride > 1 ? log.thinned(last.stride) : LidarLog{};
+  KernelStage again = last;
+  again.stride = 1;
+  PoseCorrectionOptions correction = correction_options;
+  if (correction.stride == 0) {
+    const double pairs = static_cast<double>(report.calibration.final_evaluation.pairs);
+    correction.stride =
+        static_cast<std::size_t>(std::max(1.0, std::ceil(std::sqrt(pairs / correction.max_pairs))));
+  }
+  for (int round = 0; round < rounds; ++round) {
+    report.corrections.push_back(estimate_pose_correction(last.stride > 1 ? last_log : log,
+                                                          trajectory, report.calibration.result,
+                                                          last_cost, rotation_noise, correction));
+    // A correction that moves the points by a small part of the kernel cannot move the search
+    // much: stop there rather than pay for another search.
+    if (report.corrections.back().rms_shift < correction.min_shift * last_cost.sigma) break;
+    const Trajectory corrected = report.corrections.back().correction.apply(trajectory);
+    CalibrateOptions from = options;
+    from.initial = report.calibration.result;
+    from.box_centre = options.box_centre.value_or(options.initial);
+    CalibrationReport r = calibrate_coarse_to_fine(last.stride > 1 ? last_log : log, corrected,
+                                                   cost_options, {again}, from, make_backend);
+    CalibrationReport total = report.calibration;
+    total.add_effort(r);
+    total.result = r.result;
+    total.final_cost = r.final_cost;
+    total.final_evaluation = r.final_evaluation;
+    total.termination = r.termination;
+    total.converged = r.converged;
+    total.radius = r.radius;
+    total.neighbour_searches += r.neighbour_searches;
+    total.seconds += report.corrections.back().seconds;
+    report.calibration = total;
+    report.round_results.push_back(r.result);
+  }
+  return report;
+}
+
+}  // namespace rqecal

@@ -1,0 +1,159 @@
+// Pose correction with the lidar: the correction's geometry, the noise estimate, the objective's
+// gradient against central differences, and that the estimate follows the true slow noise.
+#include <gtest/gtest.h>
+
+#include <Eigen/Geometry>
+#include <cmath>
+#include <random>
+#include <vector>
+
+#include "rqecal/geometry.hpp"
+#include "rqecal/pose_correction.hpp"
+#include "rqecal/simulate.hpp"
+
+namespace rqecal {
+namespace {
+
+Eigen::Vector3d rotation_log(const Eigen::Matrix3d& R) {
+  const Eigen::AngleAxisd aa(R);
+  return aa.angle() * aa.axis();
+}
+
+CostOptions point_mean() {
+  CostOptions o;
+  o.kind = CostKind::kPointMean;
+  o.taper = true;
+  return o;
+}
+
+PoseCorrection nodes_over(const Trajectory& trajectory, double spacing) {
+  PoseCorrection c;
+  c.t0 = trajectory.begin_time();
+  c.spacing = spacing;
+  const double span = trajectory.end_time() - trajectory.begin_time();
+  c.theta.assign(static_cast<std::size_t>(std::ceil(span / spacing)) + 1, Eigen::Vector3d::Zero());
+  return c;
+}
+
+TEST(PoseCorrection, RotatesEachPoseByTheNodesInterpolatedLinearly) {
+  std::vector<Pose> poses(4);
+  for (int k = 0; k < 4; ++k) {
+    poses[k].stamp = 0.5 * k;
+    poses[k].t_G_C = Eigen::Vector3d(k, 2, 3);
+    poses[k].q_G_C = Eigen::Quaterniond(Eigen::AngleAxisd(0.1 * k, Eigen::Vector3d::UnitX()));
+  }
+  PoseCorrection c;
+  c.t0 = 0;
+  c.spacing = 1;
+  c.theta = {{0, 0, 0.2}, {0, 0.4, 0}};
+  const Trajectory out = c.apply(Trajectory(poses));
+  for (int k = 0; k < 4; ++k) {
+    const double a = std::min(1.0, 0.5 * k);  // held beyond the last node (t = 1.5)
+    const Eigen::Vector3d theta(0, 0.4 * a, 0.2 * (1 - a));
+    const Eigen::Matrix3d expected = exp_so3(theta) * poses[k].q_G_C.toRotationMatrix();
+    EXPECT_LT((out.poses()[k].q_G_C.toRotationMatrix() - expected).norm(), 1e-12) << k;
+    EXPECT_EQ(out.poses()[k].t_G_C, poses[k].t_G_C) << k;  // positions are kept
+  }
+  EXPECT_NEAR(c.rms_deg(), rad2deg(std::sqrt((0.04 + 0.16) / 6)), 1e-12);
+}
+
+TEST(PoseCorrection, WhiteRotationNoiseIsWhatSmoothingTookAway) {
+  SimOptions o;
+  o.env = "plane_city";
+  o.duration = 5;
+  o.beam_step = deg2rad(2);
+  for (const double noise_deg : {1.0, 0.3}) {
+    o.pose_noise_rot = deg2rad(noise_deg);
+    const Trajectory raw = simulate(o).trajectory();
+    // The 0.2 s quartic keeps ~1.8 % of the noise's power (docs/cost.md), the rest comes back.
+    const double estimate = rad2deg(white_rotation_noise(raw, smooth_trajectory(raw, 0.2)));
+    EXPECT_NEAR(estimate, noise_deg * std::sqrt(1 - 0.018), 0.03 * noise_deg) << noise_deg;
+  }
+  o.pose_noise_rot = 0;
+  o.pose_noise_pos = 0;
+  const Trajectory still = simulate(o).trajectory();
+  EXPECT_LT(rad2deg(white_rotation_noise(still, smooth_trajectory(still, 0.2))), 0.01);
+}
+
+TEST(PoseCorrection, GradientMatchesCentralDifferences) {
+  SimOptions o;
+  o.env = "plane_city";
+  o.duration = 4;
+  o.beam_step = deg2rad(1);
+  const SimLog sim = simulate(o);
+  const LidarLog log = sim.lidar_log();
+  const Trajectory poses = smooth_trajectory(sim.trajectory(), 0.2);
+  const PoseCorrection nodes = nodes_over(poses, 0.25);
+  PoseCorrectionObjective objective(log, poses, sim.truth, point_mean(), nodes, deg2rad(0.2), 0.03);
+  std::mt19937 rng(7);
+  std::normal_distribution<double> normal(0, 0.5);
+  std::vector<double> u(objective.size());
+  for (double& v : u) v = normal(rng);
+  std::vector<double> grad(u.size());
+  objective(u.data(), grad.data());
+  const double h = 1e-3;  // 0.0002 deg: the pairs crossing the radius do not show
+  for (std::size_t k = 0; k < u.size(); k += 7) {
+    std::vector<double> up = u, down = u;
+    up[k] += h;
+    down[k] -= h;
+    const double numeric =
+        (objective(up.data(), nullptr) - objective(down.data(), nullptr)) / (2 * h);
+    EXPECT_NEAR(grad[k], numeric, 1e-5 * std::abs(numeric) + 1e-5) << "coordinate " << k;
+  }
+}
+
+// The true slow rotation noise at the nodes: the hat-weighted mean of log(R_true R_smoothed^T).
+std::vector<Eigen::Vector3d> true_node_noise(const Trajectory& smoothed, const Trajectory& truth,
+                                             const PoseCorrection& nodes) {
+  std::vector<Eigen::Vector3d> sum(nodes.theta.size(), Eigen::Vector3d::Zero());
+  std::vector<double> weight(nodes.theta.size(), 0);
+  for (std::size_t k = 0; k < smoothed.poses().size(); ++k) {
+    const Pose& s = smoothed.poses()[k];
+    const Eigen::Vector3d noise = rotation_log(truth.poses()[k].q_G_C.toRotationMatrix() *
+                                               s.q_G_C.toRotationMatrix().transpose());
+    const double f = (s.stamp - nodes.t0) / nodes.spacing;
+    const std::size_t n = std::min(static_cast<std::size_t>(f), nodes.theta.size() - 2);
+    const double a = f - static_cast<double>(n);
+    sum[n] += (1 - a) * noise;
+    weight[n] += 1 - a;
+    sum[n + 1] += a * noise;
+    weight[n + 1] += a;
+  }
+  for (std::size_t n = 0; n < sum.size(); ++n) sum[n] /= weight[n];
+  return sum;
+}
+
+TEST(PoseCorrection, FollowsTheTrueSlowRotationNoise) {
+  SimOptions o;
+  o.env = "plane_city";
+  o.seed = 2;
+  o.duration = 10;
+  o.beam_step = deg2rad(0.5);
+  const SimLog sim = simulate(o);
+  const Trajectory raw = sim.trajectory();
+  const Trajectory poses = smooth_trajectory(raw, 0.2);
+  o.pose_noise_pos = 0;
+  o.pose_noise_rot = 0;
+  const Trajectory truth = simulate(o).trajectory();  // the same motion, no noise
+  const LidarLog log = sim.lidar_log().prepared(deg2rad(4), 2);
+  PoseCorrectionOptions options;
+  options.stride = 1;  // the log is thinned already
+  const PoseCorrectionReport r = estimate_pose_correction(
+      log, poses, sim.truth, point_mean(), white_rotation_noise(raw, poses), options);
+  const std::vector<Eigen::Vector3d> noise = true_node_noise(poses, truth, r.correction);
+  // Per axis: the noise's rms, and what is left after the correction.
+  Eigen::Vector3d before = Eigen::Vector3d::Zero(), after = Eigen::Vector3d::Zero();
+  for (std::size_t n = 1; n + 1 < noise.size(); ++n) {  // the end nodes see half a span
+    before += noise[n].cwiseAbs2();
+    after += (noise[n] - r.correction.theta[n]).cwiseAbs2();
+  }
+  // Measured: roll 0.110 -> 0.089, pitch 0.105 -> 0.115, yaw 0.112 -> 0.048 deg. A horizontal
+  // lidar among walls sees yaw best and pitch hardly at all (docs/cost.md).
+  EXPECT_LT(after[2], 0.6 * 0.6 * before[2]);        // yaw: less than 0.6 of its rms is left
+  EXPECT_LT(after[0], before[0]);                    // roll
+  EXPECT_LT(after.sum(), 0.9 * 0.9 * before.sum());  // all three: less than 0.9
+  EXPECT_LT(r.final_objective, r.initial_objective);
+}
+
+}  // namespace
+}  // namespace rqecal
