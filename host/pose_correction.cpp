@@ -399,6 +399,7 @@ CorrectedCalibrationReport calibrate_correcting_poses(
                                                           last_cost, rotation_noise, correction));
     // A correction that moves the points by a small part of the kernel cannot move the search
     // much: stop there rather than pay for another search.
+    report.calibration.seconds += report.corrections.back().seconds;
     if (report.corrections.back().rms_shift < correction.min_shift * last_cost.sigma) break;
     const Trajectory corrected = report.corrections.back().correction.apply(trajectory);
     CalibrateOptions from = options;
@@ -415,7 +416,6 @@ CorrectedCalibrationReport calibrate_correcting_poses(
     total.converged = r.converged;
     total.radius = r.radius;
     total.neighbour_searches += r.neighbour_searches;
-    total.seconds += report.corrections.back().seconds;
     report.calibration = total;
     report.round_results.push_back(r.result);
   }

@@ -147,7 +147,7 @@ TEST(PoseCorrection, FollowsTheTrueSlowRotationNoise) {
     before += noise[n].cwiseAbs2();
     after += (noise[n] - r.correction.theta[n]).cwiseAbs2();
   }
-  // Measured: roll 0.110 -> 0.089, pitch 0.105 -> 0.115, yaw 0.112 -> 0.048 deg. A horizontal
+  // Measured: roll 0.110 -> 0.091, pitch 0.105 -> 0.102, yaw 0.112 -> 0.058 deg. A horizontal
   // lidar among walls sees yaw best and pitch hardly at all (docs/cost.md).
   EXPECT_LT(after[2], 0.6 * 0.6 * before[2]);        // yaw: less than 0.6 of its rms is left
   EXPECT_LT(after[0], before[0]);                    // roll
