@@ -186,7 +186,7 @@ int main(int argc, char** argv) {
   std::string rounds =
       std::string("env,seed,stage,round,evaluations,") + kErrorHeader + ",best_cost\n";
   std::string before = std::string("env,seed,round,") + kErrorHeader + "\n";
-  const int correction_rounds = correct_poses >= 0 ? correct_poses : (smooth > 0 ? 1 : 0);
+  const int correction_rounds = correct_poses >= 0 ? correct_poses : (smooth > 0 ? kDefaultPoseCorrectionRounds : 0);
   std::stringstream list(envs);
   std::string env;
   char buf[512];

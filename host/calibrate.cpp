@@ -62,6 +62,15 @@ void CalibrationReport::add_effort(const CalibrationReport& other) {
   seconds_in_cost += other.seconds_in_cost;
 }
 
+void CalibrationReport::take_outcome(const CalibrationReport& last) {
+  result = last.result;
+  final_cost = last.final_cost;
+  final_evaluation = last.final_evaluation;
+  termination = last.termination;
+  converged = last.converged;
+  radius = last.radius;
+}
+
 namespace {
 
 const char* result_name(nlopt::result r) {
@@ -306,12 +315,7 @@ CalibrationReport calibrate_coarse_to_fine(
       const CostEvaluation at_initial = cost.evaluate(options.initial);
       total.initial = options.initial;
       total.initial_cost = at_initial.cost;
-      total.result = r.result;
-      total.final_cost = r.final_cost;
-      total.final_evaluation = r.final_evaluation;
-      total.termination = r.termination;
-      total.converged = r.converged;
-      total.radius = r.radius;
+      total.take_outcome(r);
       total.neighbour_searches = cost.neighbour_searches();
     }
     stage_options.initial = r.result;

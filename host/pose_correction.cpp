@@ -393,30 +393,23 @@ CorrectedCalibrationReport calibrate_correcting_poses(
     correction.stride =
         static_cast<std::size_t>(std::max(1.0, std::ceil(std::sqrt(pairs / correction.max_pairs))));
   }
+  const LidarLog& final_log = last.stride > 1 ? last_log : log;
   for (int round = 0; round < rounds; ++round) {
-    report.corrections.push_back(estimate_pose_correction(last.stride > 1 ? last_log : log,
-                                                          trajectory, report.calibration.result,
-                                                          last_cost, rotation_noise, correction));
+    report.corrections.push_back(estimate_pose_correction(
+        final_log, trajectory, report.calibration.result, last_cost, rotation_noise, correction));
+    report.calibration.seconds += report.corrections.back().seconds;
     // A correction that moves the points by a small part of the kernel cannot move the search
     // much: stop there rather than pay for another search.
-    report.calibration.seconds += report.corrections.back().seconds;
     if (report.corrections.back().rms_shift < correction.min_shift * last_cost.sigma) break;
     const Trajectory corrected = report.corrections.back().correction.apply(trajectory);
     CalibrateOptions from = options;
     from.initial = report.calibration.result;
     from.box_centre = options.box_centre.value_or(options.initial);
-    CalibrationReport r = calibrate_coarse_to_fine(last.stride > 1 ? last_log : log, corrected,
-                                                   cost_options, {again}, from, make_backend);
-    CalibrationReport total = report.calibration;
-    total.add_effort(r);
-    total.result = r.result;
-    total.final_cost = r.final_cost;
-    total.final_evaluation = r.final_evaluation;
-    total.termination = r.termination;
-    total.converged = r.converged;
-    total.radius = r.radius;
-    total.neighbour_searches += r.neighbour_searches;
-    report.calibration = total;
+    const CalibrationReport r =
+        calibrate_coarse_to_fine(final_log, corrected, cost_options, {again}, from, make_backend);
+    report.calibration.add_effort(r);
+    report.calibration.take_outcome(r);
+    report.calibration.neighbour_searches += r.neighbour_searches;
     report.round_results.push_back(r.result);
   }
   return report;

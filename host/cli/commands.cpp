@@ -413,7 +413,7 @@ void add_calibrate_command(CLI::App& app) {
       for (const std::string& item : split_list(a->schedule)) stages.push_back(parse_stage(item));
     }
     const CostOptions cost_options = flags->cost_options();
-    int correction_rounds = flags->smooth_poses > 0 ? 1 : 0;
+    int correction_rounds = flags->smooth_poses > 0 ? kDefaultPoseCorrectionRounds : 0;
     if (a->correct_poses != "auto") {
       double k = 0;
       if (!parse_finite(a->correct_poses, &k) || !(k >= 0) || k != std::floor(k) || k > 100) {

@@ -68,6 +68,9 @@ struct CalibrationReport {
   std::string BriefReport() const;
   // Adds the effort of another search (evaluations, rounds, times): a schedule's stages.
   void add_effort(const CalibrationReport& other);
+  // The outcome (result, final cost and evaluation, termination, radius) of `last`, a later
+  // search that continued this one; effort and neighbour_searches are the caller's to add.
+  void take_outcome(const CalibrationReport& last);
 };
 
 // Throws rqecal::Error on invalid options or when NLopt fails.

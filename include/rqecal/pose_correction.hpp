@@ -25,6 +25,10 @@
 
 namespace rqecal {
 
+// calibrate's default number of rounds when the poses are smoothed (none otherwise): a second
+// round gained little over the study for as much time again (docs/cost.md).
+constexpr int kDefaultPoseCorrectionRounds = 1;
+
 struct PoseCorrectionOptions {
   double node_spacing = 0.25;  // s
   double data_weight = 0.03;   // the cost's weight against the prior (above)
