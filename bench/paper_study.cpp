@@ -70,6 +70,9 @@ int main(int argc, char** argv) {
   std::size_t coarse_stride_factor = 1;
   std::string rounds_csv, before_csv;
   int correct_poses = -1;
+  PoseCorrectionOptions correction;
+  std::string oracle = "none";
+  int correction_positions = 0;
   app.add_option("--envs", envs, "Environments, comma-separated")->capture_default_str();
   app.add_option("--seeds", seeds, "Trajectories per environment (seeds 1..N)")
       ->capture_default_str();
@@ -135,6 +138,28 @@ int main(int argc, char** argv) {
   app.add_option("--correct-poses", correct_poses,
                  "Rounds of pose correction after the search (-1: as rqecal calibrate, 1 with "
                  "pose smoothing, else 0)")
+      ->capture_default_str();
+  app.add_option("--correction-spacing", correction.node_spacing,
+                 "Research: the pose correction's node spacing, s")
+      ->capture_default_str();
+  app.add_option("--correction-weight", correction.data_weight,
+                 "Research: the pose correction's data weight against its prior")
+      ->capture_default_str();
+  app.add_option("--correction-prior-factor", correction.prior_factor,
+                 "Research: the pose correction's prior std over the white noise on one node")
+      ->capture_default_str();
+  app.add_option("--correction-positions", correction_positions,
+                 "Research: also correct the positions on these world axes (0: none; 2: x and "
+                 "y; 3: x, y and z)")
+      ->check(CLI::IsMember({0, 2, 3}))
+      ->capture_default_str();
+  app.add_flag("--correction-project", correction.project_out_calibration,
+               "Research: take out of the pose correction what the calibration could explain");
+  app.add_option("--oracle", oracle,
+                 "Research: give the search the smoothed poses less their true slow residual "
+                 "(hat-function means on --correction-spacing nodes, linear between): none, "
+                 "rotation, position or all")
+      ->check(CLI::IsMember({"none", "rotation", "position", "all"}))
       ->capture_default_str();
   app.add_option("--before-csv", before_csv,
                  "Also write each run's signed errors before the pose correction (round 0) and "
@@ -208,8 +233,20 @@ int main(int argc, char** argv) {
       const SimLog log = simulate(sim);
       const LidarLog raw = log.lidar_log();
       const LidarLog scans = raw.prepared(deg2rad(smooth_ranges_deg), thin);
-      const Trajectory poses =
+      Trajectory poses =
           smooth > 0 ? smooth_trajectory(log.trajectory(), smooth) : log.trajectory();
+      if (oracle != "none") {
+        SimOptions clean = sim;
+        clean.pose_noise_pos = 0;
+        clean.pose_noise_rot = 0;
+        PoseCorrection residual =
+            true_slow_residual(poses, simulate(clean).trajectory(), correction.node_spacing);
+        if (oracle == "rotation") residual.delta.clear();
+        if (oracle == "position") {
+          for (Eigen::Vector3d& theta : residual.theta) theta.setZero();
+        }
+        poses = residual.apply(poses);
+      }
       CostOptions cost_options;
       cost_options.sigma = sigma;
       cost_options.radius = radius;
@@ -247,9 +284,14 @@ int main(int argc, char** argv) {
       try {
         const double white_rotation =
             smooth > 0 ? white_rotation_noise(log.trajectory(), poses) : 0.0;
+        PoseCorrectionOptions run_correction = correction;
+        if (correction_positions > 0 && smooth > 0) {
+          run_correction.position_noise = white_position_noise(log.trajectory(), poses);
+          run_correction.position_axes = correction_positions;
+        }
         const CorrectedCalibrationReport corrected = calibrate_correcting_poses(
             scans, poses, cost_options, stages, options, [] { return make_opencl_backend(); },
-            correction_rounds, white_rotation, PoseCorrectionOptions{});
+            correction_rounds, white_rotation, run_correction);
         r = corrected.calibration;
         std::vector<Calibration> results = {corrected.before_correction.result};
         results.insert(results.end(), corrected.round_results.begin(),

@@ -1,5 +1,6 @@
 #include "rqecal/pose_correction.hpp"
 
+#include <Eigen/Dense>
 #include <Eigen/Geometry>
 #include <algorithm>
 #include <chrono>
@@ -21,9 +22,12 @@ bool PoseCorrectionOptions::IsValid(std::string* why) const {
   };
   if (!(node_spacing > 0) || !std::isfinite(node_spacing)) return fail("node_spacing must be > 0");
   if (!(data_weight > 0) || !std::isfinite(data_weight)) return fail("data_weight must be > 0");
+  if (!(prior_factor > 0) || !std::isfinite(prior_factor)) return fail("prior_factor must be > 0");
   if (!(max_pairs >= 1)) return fail("max_pairs must be at least 1");
   if (!(min_shift >= 0)) return fail("min_shift must not be negative");
   if (max_evaluations < 1) return fail("max_evaluations must be at least 1");
+  if (!(position_noise >= 0)) return fail("position_noise must not be negative");
+  if (position_axes != 2 && position_axes != 3) return fail("position_axes must be 2 or 3");
   return true;
 }
 
@@ -51,6 +55,48 @@ Eigen::Matrix3d left_jacobian(const Eigen::Vector3d& theta) {
          (phi - std::sin(phi)) / (phi * phi * phi) * K * K;
 }
 
+// The least-squares fit of the node values by sum_k c_k basis_k (one 3-vector per node each),
+// subtracted.
+void subtract_fit(const std::vector<std::vector<Eigen::Vector3d>>& basis,
+                  std::vector<Eigen::Vector3d>* values) {
+  const std::size_t m = basis.size(), n = values->size();
+  Eigen::MatrixXd A(3 * n, m);
+  Eigen::VectorXd y(3 * n);
+  for (std::size_t i = 0; i < n; ++i) {
+    y.segment<3>(3 * i) = (*values)[i];
+    for (std::size_t k = 0; k < m; ++k) A.block<3, 1>(3 * i, k) = basis[k][i];
+  }
+  const Eigen::VectorXd c = A.colPivHouseholderQr().solve(y);
+  const Eigen::VectorXd r = y - A * c;
+  for (std::size_t i = 0; i < n; ++i) (*values)[i] = r.segment<3>(3 * i);
+}
+
+// PoseCorrectionOptions::project_out_calibration.
+void project_out_calibration(const Trajectory& trajectory, PoseCorrection* c) {
+  const std::size_t n = c->theta.size();
+  std::vector<Eigen::Matrix3d> R(n);
+  std::vector<Eigen::Vector3d> t(n);
+  for (std::size_t i = 0; i < n; ++i) {
+    const double stamp = std::clamp(c->t0 + static_cast<double>(i) * c->spacing,
+                                    trajectory.begin_time(), trajectory.end_time());
+    Eigen::Quaterniond q;
+    trajectory.interpolate(stamp, &q, &t[i]);
+    R[i] = q.toRotationMatrix();
+  }
+  std::vector<std::vector<Eigen::Vector3d>> rotation_basis(3, std::vector<Eigen::Vector3d>(n));
+  for (int k = 0; k < 3; ++k) {
+    for (std::size_t i = 0; i < n; ++i) rotation_basis[k][i] = R[i].col(k);
+  }
+  subtract_fit(rotation_basis, &c->theta);
+  if (c->delta.empty()) return;
+  std::vector<std::vector<Eigen::Vector3d>> position_basis = rotation_basis;
+  for (int k = 0; k < 3; ++k) {
+    position_basis.emplace_back(n, Eigen::Vector3d::Unit(k));
+  }
+  position_basis.push_back(t);
+  subtract_fit(position_basis, &c->delta);
+}
+
 }  // namespace
 
 // Pairs come from a FLANN list within radius + skin, kept while no point moved more than skin / 2
@@ -58,25 +104,39 @@ Eigen::Matrix3d left_jacobian(const Eigen::Vector3d& theta) {
 class PoseCorrectionObjective::Impl {
  public:
   Impl(const LidarLog& log, const Trajectory& trajectory, const Calibration& calib,
-       const CostOptions& cost_options, PoseCorrection nodes, double prior_std)
+       const CostOptions& cost_options, PoseCorrection nodes, double prior_std,
+       double position_prior_std, int position_axes)
       : log_(log),
         trajectory_(trajectory),
         calib_(calib),
         gap_(cost_options.min_scan_gap),
         sigma_(cost_options.sigma),
         nodes_(std::move(nodes)),
-        prior_std_(prior_std) {
+        prior_std_(prior_std),
+        position_prior_std_(position_prior_std),
+        position_axes_(position_prior_std > 0 ? position_axes : 0) {
+    if (position_axes_ > 0) nodes_.delta.assign(nodes_.theta.size(), Eigen::Vector3d::Zero());
     radius_ = cost_options.radius > 0 ? cost_options.radius
                                       : cost_options.radius_stddevs * std::sqrt(2.0) * sigma_;
     skin_ = 0.25 * radius_;
   }
 
-  std::size_t size() const { return 3 * nodes_.theta.size(); }
+  // u: three rotation coordinates per node, then position_axes_ position ones per node.
+  std::size_t size() const {
+    return (3 + static_cast<std::size_t>(position_axes_)) * nodes_.theta.size();
+  }
+  const double* position_part(const double* u) const { return u + 3 * nodes_.theta.size(); }
 
   PoseCorrection correction(const double* u) const {
     PoseCorrection c = nodes_;
     for (std::size_t n = 0; n < c.theta.size(); ++n) {
       c.theta[n] = prior_std_ * Eigen::Vector3d(u[3 * n], u[3 * n + 1], u[3 * n + 2]);
+    }
+    const double* v = position_part(u);
+    for (std::size_t n = 0; n < c.delta.size(); ++n) {
+      for (int k = 0; k < position_axes_; ++k) {
+        c.delta[n][k] = position_prior_std_ * v[position_axes_ * n + k];
+      }
     }
     return c;
   }
@@ -117,6 +177,13 @@ class PoseCorrectionObjective::Impl {
           grad[3 * n + k] += (1 - a) * g[k];
           grad[3 * (n + 1) + k] += a * g[k];
         }
+        // dp/d delta = s I.
+        double* gv = grad + 3 * nodes_.theta.size();
+        const Eigen::Vector3d gp = kappa_ * position_prior_std_ * calib_.scale * point_gradient_[i];
+        for (int k = 0; k < position_axes_; ++k) {
+          gv[position_axes_ * n + k] += (1 - a) * gp[k];
+          gv[position_axes_ * (n + 1) + k] += a * gp[k];
+        }
       }
     }
     ++evaluations_;
@@ -136,9 +203,9 @@ class PoseCorrectionObjective::Impl {
       Eigen::Quaterniond q;
       Eigen::Vector3d position;
       if (!corrected.interpolate(t, &q, &position)) continue;
-      // p = s t + Exp(theta) v0 moved from s t + v0: |Exp(theta) v0 - v0|.
+      // p = s (t + delta) + Exp(theta) v0 moved from s t + v0: s delta + Exp(theta) v0 - v0.
       const Eigen::Vector3d v = cloud_.p_G[i] - calib_.scale * position;
-      sum += (v - exp_so3(-c.at(t)) * v).squaredNorm();
+      sum += (calib_.scale * c.delta_at(t) + v - exp_so3(-c.at(t)) * v).squaredNorm();
     }
     return cloud_.size() > 0 ? std::sqrt(sum / static_cast<double>(cloud_.size())) : 0.0;
   }
@@ -239,6 +306,8 @@ class PoseCorrectionObjective::Impl {
   double sigma_, radius_ = 0, skin_ = 0;
   PoseCorrection nodes_;
   double prior_std_;
+  double position_prior_std_;
+  int position_axes_;  // 0: positions not corrected
   double kappa_ = 0;
   WorldCloud cloud_;
   PairList pairs_;
@@ -253,8 +322,10 @@ PoseCorrectionObjective::PoseCorrectionObjective(const LidarLog& log, const Traj
                                                  const Calibration& calib,
                                                  const CostOptions& cost_options,
                                                  const PoseCorrection& nodes, double prior_std,
-                                                 double data_weight)
-    : impl_(std::make_unique<Impl>(log, trajectory, calib, cost_options, nodes, prior_std)),
+                                                 double data_weight, double position_prior_std,
+                                                 int position_axes)
+    : impl_(std::make_unique<Impl>(log, trajectory, calib, cost_options, nodes, prior_std,
+                                   position_prior_std, position_axes)),
       data_weight_(data_weight) {}
 PoseCorrectionObjective::~PoseCorrectionObjective() = default;
 std::size_t PoseCorrectionObjective::size() const { return impl_->size(); }
@@ -267,6 +338,46 @@ PoseCorrection PoseCorrectionObjective::correction(const double* u) const {
 int PoseCorrectionObjective::evaluations() const { return impl_->evaluations(); }
 double PoseCorrectionObjective::rms_shift(const double* u) { return impl_->rms_shift(u); }
 
+PoseCorrection PoseCorrection::zero_over(const Trajectory& trajectory, double spacing) {
+  PoseCorrection c;
+  c.t0 = trajectory.begin_time();
+  c.spacing = spacing;
+  const double span = trajectory.end_time() - trajectory.begin_time();
+  c.theta.assign(std::max<std::size_t>(2, static_cast<std::size_t>(std::ceil(span / spacing)) + 1),
+                 Eigen::Vector3d::Zero());
+  return c;
+}
+
+PoseCorrection true_slow_residual(const Trajectory& smoothed, const Trajectory& truth,
+                                  double spacing) {
+  const std::vector<Pose>& s = smoothed.poses();
+  const std::vector<Pose>& t = truth.poses();
+  if (t.size() != s.size()) throw Error("true_slow_residual: the trajectories differ in length");
+  PoseCorrection c = PoseCorrection::zero_over(smoothed, spacing);
+  c.delta = c.theta;
+  std::vector<double> weight(c.theta.size(), 0.0);
+  for (std::size_t k = 0; k < s.size(); ++k) {
+    const Eigen::Vector3d rotation =
+        rotation_log(t[k].q_G_C.toRotationMatrix() * s[k].q_G_C.toRotationMatrix().transpose());
+    const Eigen::Vector3d position = t[k].t_G_C - s[k].t_G_C;
+    std::size_t n = 0;
+    double a = 0;
+    node_at(c, s[k].stamp, &n, &a);
+    for (const auto& [node, w] : {std::pair{n, 1 - a}, std::pair{n + 1, a}}) {
+      c.theta[node] += w * rotation;
+      c.delta[node] += w * position;
+      weight[node] += w;
+    }
+  }
+  for (std::size_t n = 0; n < weight.size(); ++n) {
+    if (weight[n] > 0) {
+      c.theta[n] /= weight[n];
+      c.delta[n] /= weight[n];
+    }
+  }
+  return c;
+}
+
 Eigen::Vector3d PoseCorrection::at(double t) const {
   if (theta.empty()) return Eigen::Vector3d::Zero();
   if (theta.size() == 1) return theta[0];
@@ -276,10 +387,20 @@ Eigen::Vector3d PoseCorrection::at(double t) const {
   return (1 - a) * theta[n] + a * theta[n + 1];
 }
 
+Eigen::Vector3d PoseCorrection::delta_at(double t) const {
+  if (delta.empty()) return Eigen::Vector3d::Zero();
+  if (delta.size() == 1) return delta[0];
+  std::size_t n = 0;
+  double a = 0;
+  node_at(*this, t, &n, &a);
+  return (1 - a) * delta[n] + a * delta[n + 1];
+}
+
 Trajectory PoseCorrection::apply(const Trajectory& trajectory) const {
   std::vector<Pose> poses = trajectory.poses();
   for (Pose& p : poses) {
     p.q_G_C = Eigen::Quaterniond(exp_so3(at(p.stamp)) * p.q_G_C.toRotationMatrix()).normalized();
+    p.t_G_C += delta_at(p.stamp);
   }
   return Trajectory(std::move(poses));
 }
@@ -306,6 +427,19 @@ double white_rotation_noise(const Trajectory& raw, const Trajectory& smoothed) {
   return std::sqrt(s / (3.0 * static_cast<double>(n)));
 }
 
+double white_position_noise(const Trajectory& raw, const Trajectory& smoothed) {
+  if (raw.poses().size() != smoothed.poses().size()) {
+    throw Error("white_position_noise: the two trajectories differ in length");
+  }
+  const std::size_t n = raw.poses().size();
+  if (n < 2) return 0;
+  double s = 0;
+  for (std::size_t k = 0; k < n; ++k) {
+    s += (raw.poses()[k].t_G_C - smoothed.poses()[k].t_G_C).squaredNorm();
+  }
+  return std::sqrt(s / (3.0 * static_cast<double>(n)));
+}
+
 PoseCorrectionReport estimate_pose_correction(const LidarLog& log, const Trajectory& trajectory,
                                               const Calibration& calib,
                                               const CostOptions& cost_options,
@@ -318,26 +452,23 @@ PoseCorrectionReport estimate_pose_correction(const LidarLog& log, const Traject
   if (trajectory.poses().size() < 2) throw Error("pose correction needs at least two poses");
   PoseCorrectionReport report;
   report.stride = options.stride;
-  PoseCorrection nodes;
-  nodes.t0 = trajectory.begin_time();
-  nodes.spacing = options.node_spacing;
+  const PoseCorrection nodes = PoseCorrection::zero_over(trajectory, options.node_spacing);
   const double span = trajectory.end_time() - trajectory.begin_time();
-  nodes.theta.assign(static_cast<std::size_t>(std::ceil(span / options.node_spacing)) + 1,
-                     Eigen::Vector3d::Zero());
-  if (nodes.theta.size() < 2) nodes.theta.resize(2, Eigen::Vector3d::Zero());
   report.correction = nodes;
   if (!(rotation_noise > 0)) {
     report.termination = "no pose noise";
     return report;
   }
-  // The white noise averaged over one node spacing, with a margin: the smoothed noise is not
-  // white, and a node's hat function spans two spacings.
+  // The white noise averaged over one node spacing, with a margin.
   const double rate = static_cast<double>(trajectory.poses().size() - 1) / span;
-  report.prior_std = 1.5 * rotation_noise / std::sqrt(std::max(1.0, rate * options.node_spacing));
+  const double root = std::sqrt(std::max(1.0, rate * options.node_spacing));
+  report.prior_std = options.prior_factor * rotation_noise / root;
+  report.position_prior_std = options.prior_factor * options.position_noise / root;
 
   const LidarLog thinned = options.stride > 1 ? log.thinned(options.stride) : LidarLog{};
   PoseCorrectionObjective objective(options.stride > 1 ? thinned : log, trajectory, calib,
-                                    cost_options, nodes, report.prior_std, options.data_weight);
+                                    cost_options, nodes, report.prior_std, options.data_weight,
+                                    report.position_prior_std, options.position_axes);
   std::vector<double> u(objective.size(), 0.0);
   auto f = [](unsigned, const double* x, double* grad, void* data) {
     return (*static_cast<PoseCorrectionObjective*>(data))(x, grad);
@@ -362,6 +493,21 @@ PoseCorrectionReport estimate_pose_correction(const LidarLog& log, const Traject
   report.evaluations = objective.evaluations();
   if (value < report.initial_objective) {
     report.correction = objective.correction(u.data());
+    if (options.project_out_calibration) {
+      project_out_calibration(trajectory, &report.correction);
+      // u for the projected correction, for its shift.
+      const PoseCorrection& c = report.correction;
+      const std::size_t nodes_n = c.theta.size();
+      for (std::size_t n = 0; n < nodes_n; ++n) {
+        for (int k = 0; k < 3; ++k) u[3 * n + k] = c.theta[n][k] / report.prior_std;
+      }
+      const int axes = report.position_prior_std > 0 ? options.position_axes : 0;
+      for (std::size_t n = 0; n < c.delta.size(); ++n) {
+        for (int k = 0; k < axes; ++k) {
+          u[3 * nodes_n + axes * n + k] = c.delta[n][k] / report.position_prior_std;
+        }
+      }
+    }
     report.rms_shift = objective.rms_shift(u.data());
   }
   report.seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();

@@ -5,6 +5,7 @@
 #include <Eigen/Geometry>
 #include <cmath>
 #include <random>
+#include <utility>
 #include <vector>
 
 #include "rqecal/geometry.hpp"
@@ -14,25 +15,11 @@
 namespace rqecal {
 namespace {
 
-Eigen::Vector3d rotation_log(const Eigen::Matrix3d& R) {
-  const Eigen::AngleAxisd aa(R);
-  return aa.angle() * aa.axis();
-}
-
 CostOptions point_mean() {
   CostOptions o;
   o.kind = CostKind::kPointMean;
   o.taper = true;
   return o;
-}
-
-PoseCorrection nodes_over(const Trajectory& trajectory, double spacing) {
-  PoseCorrection c;
-  c.t0 = trajectory.begin_time();
-  c.spacing = spacing;
-  const double span = trajectory.end_time() - trajectory.begin_time();
-  c.theta.assign(static_cast<std::size_t>(std::ceil(span / spacing)) + 1, Eigen::Vector3d::Zero());
-  return c;
 }
 
 TEST(PoseCorrection, RotatesEachPoseByTheNodesInterpolatedLinearly) {
@@ -83,44 +70,29 @@ TEST(PoseCorrection, GradientMatchesCentralDifferences) {
   const SimLog sim = simulate(o);
   const LidarLog log = sim.lidar_log();
   const Trajectory poses = smooth_trajectory(sim.trajectory(), 0.2);
-  const PoseCorrection nodes = nodes_over(poses, 0.25);
-  PoseCorrectionObjective objective(log, poses, sim.truth, point_mean(), nodes, deg2rad(0.2), 0.03);
-  std::mt19937 rng(7);
-  std::normal_distribution<double> normal(0, 0.5);
-  std::vector<double> u(objective.size());
-  for (double& v : u) v = normal(rng);
-  std::vector<double> grad(u.size());
-  objective(u.data(), grad.data());
-  const double h = 1e-3;  // 0.0002 deg: the pairs crossing the radius do not show
-  for (std::size_t k = 0; k < u.size(); k += 7) {
-    std::vector<double> up = u, down = u;
-    up[k] += h;
-    down[k] -= h;
-    const double numeric =
-        (objective(up.data(), nullptr) - objective(down.data(), nullptr)) / (2 * h);
-    EXPECT_NEAR(grad[k], numeric, 1e-5 * std::abs(numeric) + 1e-5) << "coordinate " << k;
+  const PoseCorrection nodes = PoseCorrection::zero_over(poses, 0.25);
+  // Rotations alone, then with positions on three and on two axes (1 cm prior per node).
+  for (const auto& [position_std, axes] : {std::pair{0.0, 3}, {0.01, 3}, {0.01, 2}}) {
+    PoseCorrectionObjective objective(log, poses, sim.truth, point_mean(), nodes, deg2rad(0.2),
+                                      0.03, position_std, axes);
+    std::mt19937 rng(7);
+    std::normal_distribution<double> normal(0, 0.5);
+    std::vector<double> u(objective.size());
+    for (double& v : u) v = normal(rng);
+    std::vector<double> grad(u.size());
+    objective(u.data(), grad.data());
+    const double h = 1e-3;  // 0.0002 deg or 10 um: the pairs crossing the radius do not show
+    for (std::size_t k = 0; k < u.size(); k += 7) {
+      std::vector<double> up = u, down = u;
+      up[k] += h;
+      down[k] -= h;
+      const double numeric =
+          (objective(up.data(), nullptr) - objective(down.data(), nullptr)) / (2 * h);
+      EXPECT_NEAR(grad[k], numeric, 1e-5 * std::abs(numeric) + 1e-5)
+          << "coordinate " << k << " of " << u.size() << ", position std " << position_std << ", "
+          << axes << " axes";
+    }
   }
-}
-
-// The true slow rotation noise at the nodes: the hat-weighted mean of log(R_true R_smoothed^T).
-std::vector<Eigen::Vector3d> true_node_noise(const Trajectory& smoothed, const Trajectory& truth,
-                                             const PoseCorrection& nodes) {
-  std::vector<Eigen::Vector3d> sum(nodes.theta.size(), Eigen::Vector3d::Zero());
-  std::vector<double> weight(nodes.theta.size(), 0);
-  for (std::size_t k = 0; k < smoothed.poses().size(); ++k) {
-    const Pose& s = smoothed.poses()[k];
-    const Eigen::Vector3d noise = rotation_log(truth.poses()[k].q_G_C.toRotationMatrix() *
-                                               s.q_G_C.toRotationMatrix().transpose());
-    const double f = (s.stamp - nodes.t0) / nodes.spacing;
-    const std::size_t n = std::min(static_cast<std::size_t>(f), nodes.theta.size() - 2);
-    const double a = f - static_cast<double>(n);
-    sum[n] += (1 - a) * noise;
-    weight[n] += 1 - a;
-    sum[n + 1] += a * noise;
-    weight[n + 1] += a;
-  }
-  for (std::size_t n = 0; n < sum.size(); ++n) sum[n] /= weight[n];
-  return sum;
 }
 
 TEST(PoseCorrection, FollowsTheTrueSlowRotationNoise) {
@@ -140,7 +112,7 @@ TEST(PoseCorrection, FollowsTheTrueSlowRotationNoise) {
   options.stride = 1;  // the log is thinned already
   const PoseCorrectionReport r = estimate_pose_correction(
       log, poses, sim.truth, point_mean(), white_rotation_noise(raw, poses), options);
-  const std::vector<Eigen::Vector3d> noise = true_node_noise(poses, truth, r.correction);
+  const std::vector<Eigen::Vector3d> noise = true_slow_residual(poses, truth, 0.25).theta;
   // Per axis: the noise's rms, and what is left after the correction.
   Eigen::Vector3d before = Eigen::Vector3d::Zero(), after = Eigen::Vector3d::Zero();
   for (std::size_t n = 1; n + 1 < noise.size(); ++n) {  // the end nodes see half a span

@@ -8,8 +8,9 @@
 //   minimise  data_weight * P / |C(0)| * C(theta) + 1/2 sum_n |theta_n|^2 / s^2,
 // C the point-mean cost (taper, isotropic kernel: pose and range covariances are not used), P its
 // number of points, and s the prior std of a node: the white rotation noise averaged over a node
-// spacing, times 1.5. The calibration is held; calibrate_correcting_poses alternates the two.
-// Positions are not corrected: their correction did not follow the true noise (docs/cost.md).
+// spacing, times prior_factor (1.5). The calibration is held; calibrate_correcting_poses alternates
+// the two. Positions are not corrected: their correction did not follow the true noise
+// (docs/cost.md).
 #include <Eigen/Core>
 #include <functional>
 #include <memory>
@@ -32,6 +33,18 @@ constexpr int kDefaultPoseCorrectionRounds = 1;
 struct PoseCorrectionOptions {
   double node_spacing = 0.25;  // s
   double data_weight = 0.03;   // the cost's weight against the prior (above)
+  // The prior's margin over the white noise averaged on one node: the smoothed noise is not
+  // white, and a node's hat function spans two spacings.
+  double prior_factor = 1.5;
+  // Research: > 0 corrects the positions too, on the same nodes, under a prior from this white
+  // position noise per pose and axis (egomotion units), as for the rotations; position_axes 2
+  // corrects world x and y only.
+  double position_noise = 0;
+  int position_axes = 3;
+  // Research: take out of the correction what the calibration itself could explain: the
+  // rotations' least-squares fit by R(t_n) a (an extrinsic rotation), and the positions' by
+  // b + R(t_n) c + d t(t_n) (offset, lever arm, scale).
+  bool project_out_calibration = false;
   // The lidar points the correction uses: every stride-th of those the final search uses. 0
   // (calibrate_correcting_poses only): the smallest stride that leaves at most max_pairs of the
   // final evaluation's pairs (they fall as the stride squared), which bounds its time.
@@ -51,8 +64,13 @@ struct PoseCorrection {
   double t0 = 0;
   double spacing = 1;
   std::vector<Eigen::Vector3d> theta;
+  std::vector<Eigen::Vector3d> delta;  // position corrections (egomotion units); empty: none
+
+  // Zero rotations on nodes `spacing` apart over the trajectory's span (at least two nodes).
+  static PoseCorrection zero_over(const Trajectory& trajectory, double spacing);
 
   Eigen::Vector3d at(double t) const;
+  Eigen::Vector3d delta_at(double t) const;
   Trajectory apply(const Trajectory& trajectory) const;
   double rms_deg() const;  // over nodes and axes
 };
@@ -65,7 +83,8 @@ class PoseCorrectionObjective {
   // `nodes` gives the node times (t0, spacing, theta.size()); its values are not used.
   PoseCorrectionObjective(const LidarLog& log, const Trajectory& trajectory,
                           const Calibration& calib, const CostOptions& cost_options,
-                          const PoseCorrection& nodes, double prior_std, double data_weight);
+                          const PoseCorrection& nodes, double prior_std, double data_weight,
+                          double position_prior_std = 0, int position_axes = 3);
   ~PoseCorrectionObjective();
   std::size_t size() const;                          // 3 per node
   double operator()(const double* u, double* grad);  // grad may be null
@@ -82,10 +101,20 @@ class PoseCorrectionObjective {
 // The std deviation of white rotation noise per pose, per axis (rad), from what smoothing took
 // away: the rms over poses and axes of log(R_raw R_smoothed^T). 0 for a single pose.
 double white_rotation_noise(const Trajectory& raw, const Trajectory& smoothed);
+// The same for positions: the rms over poses and axes of t_raw - t_smoothed (egomotion units).
+double white_position_noise(const Trajectory& raw, const Trajectory& smoothed);
+
+// Research and tests: what the estimator aims at. The slow residual of `smoothed` against the
+// noise-free `truth` (the same stamps) on nodes `spacing` apart: the hat-weighted means of
+// log(R_true R_smoothed^T) (theta) and of t_true - t_smoothed (delta). Its apply(smoothed)
+// leaves only the noise faster than the nodes.
+PoseCorrection true_slow_residual(const Trajectory& smoothed, const Trajectory& truth,
+                                  double spacing);
 
 struct PoseCorrectionReport {
   PoseCorrection correction;
   double prior_std = 0;    // rad per node
+  double position_prior_std = 0;  // egomotion units per node; 0: positions not corrected
   std::size_t stride = 1;  // of the returns it was given
   double rms_shift = 0;    // how far the correction moves the points it used, rms, m
   int evaluations = 0;
