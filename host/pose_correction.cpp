@@ -166,6 +166,8 @@ class PoseCorrectionObjective::Impl {
         if (corrected.interpolate(t, &q, &position)) origin[s] = calib_.scale * position;
         jacobian_t[s] = left_jacobian(c.at(t)).transpose();
       }
+      double* position_grad = grad + 3 * nodes_.theta.size();
+      const double position_factor = kappa_ * position_prior_std_ * calib_.scale;
       for (std::size_t i = 0; i < cloud_.size(); ++i) {
         const std::uint32_t s = cloud_.scan[i];
         std::size_t n = 0;
@@ -178,11 +180,10 @@ class PoseCorrectionObjective::Impl {
           grad[3 * (n + 1) + k] += a * g[k];
         }
         // dp/d delta = s I.
-        double* gv = grad + 3 * nodes_.theta.size();
-        const Eigen::Vector3d gp = kappa_ * position_prior_std_ * calib_.scale * point_gradient_[i];
         for (int k = 0; k < position_axes_; ++k) {
-          gv[position_axes_ * n + k] += (1 - a) * gp[k];
-          gv[position_axes_ * (n + 1) + k] += a * gp[k];
+          const double gp = position_factor * point_gradient_[i][k];
+          position_grad[position_axes_ * n + k] += (1 - a) * gp;
+          position_grad[position_axes_ * (n + 1) + k] += a * gp;
         }
       }
     }
@@ -193,8 +194,7 @@ class PoseCorrectionObjective::Impl {
   int evaluations() const { return evaluations_; }
 
   // The rms over the points of how far the correction u moves them, m.
-  double rms_shift(const double* u) {
-    const PoseCorrection c = correction(u);
+  double rms_shift(const PoseCorrection& c) {
     const Trajectory corrected = c.apply(trajectory_);
     project(log_, corrected, calib_, Matrix6d::Zero(), &cloud_);
     double sum = 0;
@@ -336,7 +336,7 @@ PoseCorrection PoseCorrectionObjective::correction(const double* u) const {
   return impl_->correction(u);
 }
 int PoseCorrectionObjective::evaluations() const { return impl_->evaluations(); }
-double PoseCorrectionObjective::rms_shift(const double* u) { return impl_->rms_shift(u); }
+double PoseCorrectionObjective::rms_shift(const PoseCorrection& c) { return impl_->rms_shift(c); }
 
 PoseCorrection PoseCorrection::zero_over(const Trajectory& trajectory, double spacing) {
   PoseCorrection c;
@@ -378,22 +378,18 @@ PoseCorrection true_slow_residual(const Trajectory& smoothed, const Trajectory& 
   return c;
 }
 
-Eigen::Vector3d PoseCorrection::at(double t) const {
-  if (theta.empty()) return Eigen::Vector3d::Zero();
-  if (theta.size() == 1) return theta[0];
-  std::size_t n = 0;
-  double a = 0;
-  node_at(*this, t, &n, &a);
-  return (1 - a) * theta[n] + a * theta[n + 1];
-}
+Eigen::Vector3d PoseCorrection::at(double t) const { return interpolated(theta, t); }
 
-Eigen::Vector3d PoseCorrection::delta_at(double t) const {
-  if (delta.empty()) return Eigen::Vector3d::Zero();
-  if (delta.size() == 1) return delta[0];
+Eigen::Vector3d PoseCorrection::delta_at(double t) const { return interpolated(delta, t); }
+
+Eigen::Vector3d PoseCorrection::interpolated(const std::vector<Eigen::Vector3d>& values,
+                                             double t) const {
+  if (values.empty()) return Eigen::Vector3d::Zero();
+  if (values.size() == 1) return values[0];
   std::size_t n = 0;
   double a = 0;
   node_at(*this, t, &n, &a);
-  return (1 - a) * delta[n] + a * delta[n + 1];
+  return (1 - a) * values[n] + a * values[n + 1];
 }
 
 Trajectory PoseCorrection::apply(const Trajectory& trajectory) const {
@@ -412,32 +408,36 @@ double PoseCorrection::rms_deg() const {
   return rad2deg(std::sqrt(s / (3.0 * static_cast<double>(theta.size()))));
 }
 
-double white_rotation_noise(const Trajectory& raw, const Trajectory& smoothed) {
+namespace {
+
+// The rms over poses and axes of difference(raw pose, smoothed pose), a 3-vector.
+template <typename Difference>
+double rms_per_axis(const Trajectory& raw, const Trajectory& smoothed, const char* name,
+                    Difference difference) {
   if (raw.poses().size() != smoothed.poses().size()) {
-    throw Error("white_rotation_noise: the two trajectories differ in length");
+    throw Error(std::string(name) + ": the two trajectories differ in length");
   }
   const std::size_t n = raw.poses().size();
   if (n < 2) return 0;
   double s = 0;
   for (std::size_t k = 0; k < n; ++k) {
-    const Eigen::Matrix3d R = raw.poses()[k].q_G_C.toRotationMatrix() *
-                              smoothed.poses()[k].q_G_C.toRotationMatrix().transpose();
-    s += rotation_log(R).squaredNorm();
+    s += difference(raw.poses()[k], smoothed.poses()[k]).squaredNorm();
   }
   return std::sqrt(s / (3.0 * static_cast<double>(n)));
 }
 
+}  // namespace
+
+double white_rotation_noise(const Trajectory& raw, const Trajectory& smoothed) {
+  return rms_per_axis(raw, smoothed, "white_rotation_noise", [](const Pose& r, const Pose& s) {
+    return rotation_log(r.q_G_C.toRotationMatrix() * s.q_G_C.toRotationMatrix().transpose());
+  });
+}
+
 double white_position_noise(const Trajectory& raw, const Trajectory& smoothed) {
-  if (raw.poses().size() != smoothed.poses().size()) {
-    throw Error("white_position_noise: the two trajectories differ in length");
-  }
-  const std::size_t n = raw.poses().size();
-  if (n < 2) return 0;
-  double s = 0;
-  for (std::size_t k = 0; k < n; ++k) {
-    s += (raw.poses()[k].t_G_C - smoothed.poses()[k].t_G_C).squaredNorm();
-  }
-  return std::sqrt(s / (3.0 * static_cast<double>(n)));
+  return rms_per_axis(raw, smoothed, "white_position_noise", [](const Pose& r, const Pose& s) {
+    return Eigen::Vector3d(r.t_G_C - s.t_G_C);
+  });
 }
 
 PoseCorrectionReport estimate_pose_correction(const LidarLog& log, const Trajectory& trajectory,
@@ -493,22 +493,8 @@ PoseCorrectionReport estimate_pose_correction(const LidarLog& log, const Traject
   report.evaluations = objective.evaluations();
   if (value < report.initial_objective) {
     report.correction = objective.correction(u.data());
-    if (options.project_out_calibration) {
-      project_out_calibration(trajectory, &report.correction);
-      // u for the projected correction, for its shift.
-      const PoseCorrection& c = report.correction;
-      const std::size_t nodes_n = c.theta.size();
-      for (std::size_t n = 0; n < nodes_n; ++n) {
-        for (int k = 0; k < 3; ++k) u[3 * n + k] = c.theta[n][k] / report.prior_std;
-      }
-      const int axes = report.position_prior_std > 0 ? options.position_axes : 0;
-      for (std::size_t n = 0; n < c.delta.size(); ++n) {
-        for (int k = 0; k < axes; ++k) {
-          u[3 * nodes_n + axes * n + k] = c.delta[n][k] / report.position_prior_std;
-        }
-      }
-    }
-    report.rms_shift = objective.rms_shift(u.data());
+    if (options.project_out_calibration) project_out_calibration(trajectory, &report.correction);
+    report.rms_shift = objective.rms_shift(report.correction);
   }
   report.seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
   return report;

@@ -73,6 +73,9 @@ struct PoseCorrection {
   Eigen::Vector3d delta_at(double t) const;
   Trajectory apply(const Trajectory& trajectory) const;
   double rms_deg() const;  // over nodes and axes
+
+ private:
+  Eigen::Vector3d interpolated(const std::vector<Eigen::Vector3d>& values, double t) const;
 };
 
 // The MAP objective above over u = theta / prior_std (so that the prior is |u|^2 / 2), with its
@@ -90,7 +93,7 @@ class PoseCorrectionObjective {
   double operator()(const double* u, double* grad);  // grad may be null
   PoseCorrection correction(const double* u) const;
   int evaluations() const;
-  double rms_shift(const double* u);  // how far u moves the points, rms, m
+  double rms_shift(const PoseCorrection& c);  // how far c moves the points, rms, m
 
  private:
   class Impl;
