@@ -72,6 +72,9 @@ int main(int argc, char** argv) {
   int correct_poses = -1;
   PoseCorrectionOptions correction;
   std::string oracle = "none";
+  double plane_smear = 0;
+  bool plane_smear_coarse = false;
+  double plane_flatness = 1;
   int correction_positions = 0;
   app.add_option("--envs", envs, "Environments, comma-separated")->capture_default_str();
   app.add_option("--seeds", seeds, "Trajectories per environment (seeds 1..N)")
@@ -90,6 +93,16 @@ int main(int argc, char** argv) {
   app.add_option("--schedule", schedule, "auto (coarse stages first, as rqecal calibrate) or none")
       ->capture_default_str();
   app.add_option("--sigma", sigma, "Kernel standard deviation, m")->capture_default_str();
+  app.add_option("--plane-smear", plane_smear,
+                 "Research: the in-plane std deviation added along each point's surface in the "
+                 "last stage, m")
+      ->capture_default_str();
+  app.add_flag("--plane-smear-coarse", plane_smear_coarse,
+               "Research: smear in the coarse stages too");
+  app.add_option("--plane-flatness", plane_flatness,
+                 "Research: smear only points whose least principal variance is at most this "
+                 "fraction of the middle one")
+      ->capture_default_str();
   app.add_option("--radius", radius,
                  "Neighbour radius, m (0: 3 sqrt(2) sigma, as rqecal calibrate)")
       ->capture_default_str();
@@ -155,11 +168,21 @@ int main(int argc, char** argv) {
       ->capture_default_str();
   app.add_flag("--correction-project", correction.project_out_calibration,
                "Research: take out of the pose correction what the calibration could explain");
+  app.add_option("--correction-gap", correction.min_scan_gap,
+                 "Research: the scan gap of the pose correction's pairs (0: the cost's)")
+      ->capture_default_str();
+  app.add_option("--correction-max-pairs", correction.max_pairs,
+                 "Research: the pose correction's returns are thinned until at most this many "
+                 "pairs are left")
+      ->capture_default_str();
+  app.add_flag("--correction-joint", correction.joint_calibration,
+               "Research: free the calibration in the pose correction too (no prior on it)");
   app.add_option("--oracle", oracle,
                  "Research: give the search the smoothed poses less their true slow residual "
                  "(hat-function means on --correction-spacing nodes, linear between): none, "
-                 "rotation, position or all")
-      ->check(CLI::IsMember({"none", "rotation", "position", "all"}))
+                 "rotation, position or all; yaw or tilt: only the rotation about the world's "
+                 "vertical, or about its horizontal axes")
+      ->check(CLI::IsMember({"none", "rotation", "position", "all", "yaw", "tilt"}))
       ->capture_default_str();
   app.add_option("--before-csv", before_csv,
                  "Also write each run's signed errors before the pose correction (round 0) and "
@@ -241,7 +264,11 @@ int main(int argc, char** argv) {
         clean.pose_noise_rot = 0;
         PoseCorrection residual =
             true_slow_residual(poses, simulate(clean).trajectory(), correction.node_spacing);
-        if (oracle == "rotation") residual.delta.clear();
+        if (oracle == "rotation" || oracle == "yaw" || oracle == "tilt") residual.delta.clear();
+        for (Eigen::Vector3d& theta : residual.theta) {
+          if (oracle == "yaw") theta.head<2>().setZero();
+          if (oracle == "tilt") theta.z() = 0;
+        }
         if (oracle == "position") {
           for (Eigen::Vector3d& theta : residual.theta) theta.setZero();
         }
@@ -253,6 +280,9 @@ int main(int argc, char** argv) {
       cost_options.kind = cost_kind_from_name(cost);
       cost_options.taper = cutoff == "taper";
       cost_options.min_scan_gap = min_scan_gap;
+      cost_options.plane_smear = plane_smear;
+      cost_options.plane_smear_coarse = plane_smear_coarse;
+      cost_options.plane_flatness = plane_flatness;
       CalibrateOptions options;
       options.initial = log.initial;
       if (fix_scale) options.initial.scale = log.truth.scale;
@@ -293,6 +323,14 @@ int main(int argc, char** argv) {
             scans, poses, cost_options, stages, options, [] { return make_opencl_backend(); },
             correction_rounds, white_rotation, run_correction);
         r = corrected.calibration;
+        for (const PoseCorrectionReport& c : corrected.corrections) {
+          const std::array<double, 7> j = signed_errors(c.calibration, log.truth);
+          std::fprintf(stderr,
+                       "correction %s %d: %.3f %.3f %.3f mm %.4f %.4f %.4f deg %.4f e-3, %d "
+                       "evaluations, %.1f s, shift %.2f mm\n",
+                       env.c_str(), seed, j[0], j[1], j[2], j[3], j[4], j[5], j[6], c.evaluations,
+                       c.seconds, 1e3 * c.rms_shift);
+        }
         std::vector<Calibration> results = {corrected.before_correction.result};
         results.insert(results.end(), corrected.round_results.begin(),
                        corrected.round_results.end());

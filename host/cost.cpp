@@ -46,6 +46,9 @@ bool CostOptions::IsValid(std::string* why) const {
   if (!(range_sigma >= 0) || !std::isfinite(range_sigma)) {
     return bad("range_sigma must not be negative");
   }
+  if (!(plane_smear >= 0) || !std::isfinite(plane_smear)) {
+    return bad("plane_smear must not be negative");
+  }
   return true;
 }
 
@@ -125,11 +128,51 @@ KernelParams CostFunction::kernel_params() const {
           skin_};
 }
 
+void CostFunction::estimate_smear() {
+  const std::size_t n = cloud_.size();
+  PairList pairs;
+  radius_pairs(cloud_.p_G, radius_, &pairs);
+  std::vector<Eigen::Vector3d> sum(n, Eigen::Vector3d::Zero());
+  std::vector<Eigen::Matrix3d> outer(n, Eigen::Matrix3d::Zero());
+  std::vector<int> count(n, 0);
+  for (std::size_t e = 0; e < pairs.size(); ++e) {
+    for (const auto& [i, j] :
+         {std::pair{pairs.first[e], pairs.second[e]}, std::pair{pairs.second[e], pairs.first[e]}}) {
+      const Eigen::Vector3d d = cloud_.p_G[j] - cloud_.p_G[i];
+      sum[i] += d;
+      outer[i] += d * d.transpose();
+      ++count[i];
+    }
+  }
+  const double s2 = options_.plane_smear * options_.plane_smear;
+  smear_.assign(n, SymMat3{0, 0, 0, 0, 0, 0});
+  for (std::size_t i = 0; i < n; ++i) {
+    if (count[i] < 5) continue;  // too few partners for a plane
+    const Eigen::Vector3d mean = sum[i] / count[i];
+    const Eigen::Matrix3d C = outer[i] / count[i] - mean * mean.transpose();
+    Eigen::SelfAdjointEigenSolver<Eigen::Matrix3d> solver;
+    solver.computeDirect(C);
+    // Partners along a line (one scan's) leave the plane's normal undefined.
+    if (solver.eigenvalues()(1) < 0.01 * solver.eigenvalues()(2)) continue;
+    if (solver.eigenvalues()(0) > options_.plane_flatness * solver.eigenvalues()(1)) continue;
+    const Eigen::Vector3d normal = solver.eigenvectors().col(0);
+    const Eigen::Matrix3d S = s2 * (Eigen::Matrix3d::Identity() - normal * normal.transpose());
+    smear_[i] = {S(0, 0), S(0, 1), S(0, 2), S(1, 1), S(1, 2), S(2, 2)};
+  }
+}
+
 CostEvaluation CostFunction::evaluate(const Calibration& calib) {
   if (radius_ == 0) resolve_radius(calib);
   const auto start = std::chrono::steady_clock::now();
   project(log_, trajectory_, calib, Q_, &cloud_, options_.range_sigma);
   require_overlap(cloud_, log_, trajectory_, calib);
+  if (options_.plane_smear > 0) {
+    if (smear_.size() != cloud_.size()) estimate_smear();
+    for (std::size_t i = 0; i < cloud_.size(); ++i) {
+      for (int k = 0; k < 6; ++k) cloud_.cov[i][k] += smear_[i][k];
+    }
+    cloud_.zero_covariance = false;
+  }
   KernelSums sums;
   if (options_.device_grid && backend_->has_device_grid()) {
     sums = backend_->grid_sum(cloud_, kernel_params());

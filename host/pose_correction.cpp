@@ -99,13 +99,19 @@ void project_out_calibration(const Trajectory& trajectory, PoseCorrection* c) {
 
 }  // namespace
 
+// The calibration parameters free in a joint correction (x ... scale), and their units in u: about
+// the search's final error, so that L-BFGS starts with steps of a sensible size.
+constexpr std::size_t kJointParams = 7;
+constexpr std::array<double, kJointParams> kCalibrationUnit = {0.01,  0.01,  0.01, 0.005,
+                                                               0.005, 0.005, 0.005};
+
 // Pairs come from a FLANN list within radius + skin, kept while no point moved more than skin / 2
 // (exact: each pair is tested against the radius).
 class PoseCorrectionObjective::Impl {
  public:
   Impl(const LidarLog& log, const Trajectory& trajectory, const Calibration& calib,
        const CostOptions& cost_options, PoseCorrection nodes, double prior_std,
-       double position_prior_std, int position_axes)
+       double position_prior_std, int position_axes, bool joint_calibration)
       : log_(log),
         trajectory_(trajectory),
         calib_(calib),
@@ -114,18 +120,30 @@ class PoseCorrectionObjective::Impl {
         nodes_(std::move(nodes)),
         prior_std_(prior_std),
         position_prior_std_(position_prior_std),
-        position_axes_(position_prior_std > 0 ? position_axes : 0) {
+        position_axes_(position_prior_std > 0 ? position_axes : 0),
+        joint_(joint_calibration) {
     if (position_axes_ > 0) nodes_.delta.assign(nodes_.theta.size(), Eigen::Vector3d::Zero());
     radius_ = cost_options.radius > 0 ? cost_options.radius
                                       : cost_options.radius_stddevs * std::sqrt(2.0) * sigma_;
     skin_ = 0.25 * radius_;
   }
 
-  // u: three rotation coordinates per node, then position_axes_ position ones per node.
-  std::size_t size() const {
+  // u: three rotation coordinates per node, then position_axes_ position ones per node, then
+  // (joint_) the calibration's seven in units of kCalibrationUnit.
+  std::size_t prior_size() const {
     return (3 + static_cast<std::size_t>(position_axes_)) * nodes_.theta.size();
   }
+  std::size_t size() const { return prior_size() + (joint_ ? kJointParams : 0); }
   const double* position_part(const double* u) const { return u + 3 * nodes_.theta.size(); }
+
+  Calibration calibration(const double* u) const {
+    if (!joint_) return calib_;
+    std::array<double, kNumParams> v = calib_.to_array();
+    for (std::size_t k = 0; k < kJointParams; ++k) {
+      v[k] += kCalibrationUnit[k] * u[prior_size() + k];
+    }
+    return Calibration::from_array(v);
+  }
 
   PoseCorrection correction(const double* u) const {
     PoseCorrection c = nodes_;
@@ -144,35 +162,58 @@ class PoseCorrectionObjective::Impl {
   // kappa is set by the first call: data_weight * P / |C| at u.
   double operator()(const double* u, double* grad, double data_weight) {
     const PoseCorrection c = correction(u);
+    const Calibration calib = calibration(u);
     const Trajectory corrected = c.apply(trajectory_);
-    project(log_, corrected, calib_, Matrix6d::Zero(), &cloud_);
+    project(log_, corrected, calib, Matrix6d::Zero(), &cloud_);
     if (!anchor_.holds(cloud_, skin_)) search_pairs();
     std::size_t points = 0;
     const double cost = point_mean(grad ? &point_gradient_ : nullptr, &points);
     if (points == 0) throw Error("pose correction: no point has a partner within the radius");
     if (kappa_ == 0) kappa_ = data_weight * static_cast<double>(cloud_.size()) / std::abs(cost);
     double f = kappa_ * cost;
-    for (std::size_t k = 0; k < size(); ++k) f += 0.5 * u[k] * u[k];
+    for (std::size_t k = 0; k < prior_size(); ++k) f += 0.5 * u[k] * u[k];
     if (grad) {
-      for (std::size_t k = 0; k < size(); ++k) grad[k] = u[k];
+      for (std::size_t k = 0; k < size(); ++k) grad[k] = k < prior_size() ? u[k] : 0.0;
       // p = s t + Exp(theta) R q, so dp/dtheta = -[p - s t]x J_l(theta), J_l the left Jacobian
       // of SO(3), and dC/dtheta = J_l^T ((p - s t) x dC/dp).
       std::vector<Eigen::Vector3d> origin(log_.num_scans(), Eigen::Vector3d::Zero());
+      std::vector<Eigen::Vector3d> position(log_.num_scans(), Eigen::Vector3d::Zero());
+      std::vector<Eigen::Matrix3d> rotation(log_.num_scans(), Eigen::Matrix3d::Identity());
       std::vector<Eigen::Matrix3d> jacobian_t(log_.num_scans(), Eigen::Matrix3d::Identity());
       for (std::size_t s = 0; s < log_.num_scans(); ++s) {
-        const double t = log_.stamps[s] + calib_.time_offset;
+        const double t = log_.stamps[s] + calib.time_offset;
         Eigen::Quaterniond q;
-        Eigen::Vector3d position;
-        if (corrected.interpolate(t, &q, &position)) origin[s] = calib_.scale * position;
+        if (corrected.interpolate(t, &q, &position[s])) {
+          origin[s] = calib.scale * position[s];
+          rotation[s] = q.toRotationMatrix();
+        }
         jacobian_t[s] = left_jacobian(c.at(t)).transpose();
       }
       double* position_grad = grad + 3 * nodes_.theta.size();
-      const double position_factor = kappa_ * position_prior_std_ * calib_.scale;
+      const double position_factor = kappa_ * position_prior_std_ * calib.scale;
+      // p = s t + R (R_C_L p_L + t_C_L), R_C_L = Rz Ry Rx: d p / d roll = R R_C_L (e_x x p_L),
+      // d / d pitch = R Rz Ry (e_y x Rx p_L), d / d yaw = R (e_z x R_C_L p_L).
+      const Eigen::Matrix3d Rx = Eigen::AngleAxisd(calib.roll, Eigen::Vector3d::UnitX()).matrix();
+      const Eigen::Matrix3d Rzy = Eigen::AngleAxisd(calib.yaw, Eigen::Vector3d::UnitZ()).matrix() *
+                                  Eigen::AngleAxisd(calib.pitch, Eigen::Vector3d::UnitY()).matrix();
+      const Eigen::Matrix3d R_C_L = calib.R_C_L();
+      const Eigen::Vector3d t_C_L = calib.t_C_L();
+      std::array<double, kJointParams> joint_grad{};
       for (std::size_t i = 0; i < cloud_.size(); ++i) {
         const std::uint32_t s = cloud_.scan[i];
         std::size_t n = 0;
         double a = 0;
-        node_at(nodes_, log_.stamps[s] + calib_.time_offset, &n, &a);
+        node_at(nodes_, log_.stamps[s] + calib.time_offset, &n, &a);
+        if (joint_) {
+          const Eigen::Vector3d g = rotation[s].transpose() * point_gradient_[i];  // camera axes
+          const Eigen::Vector3d p_L =
+              R_C_L.transpose() * (rotation[s].transpose() * (cloud_.p_G[i] - origin[s]) - t_C_L);
+          for (int k = 0; k < 3; ++k) joint_grad[k] += g[k];
+          joint_grad[kRoll] += g.dot(R_C_L * Eigen::Vector3d::UnitX().cross(p_L));
+          joint_grad[kPitch] += g.dot(Rzy * Eigen::Vector3d::UnitY().cross(Rx * p_L));
+          joint_grad[kYaw] += g.dot(Eigen::Vector3d::UnitZ().cross(R_C_L * p_L));
+          joint_grad[kScale] += point_gradient_[i].dot(position[s]);
+        }
         const Eigen::Vector3d g = kappa_ * prior_std_ * jacobian_t[s] *
                                   (cloud_.p_G[i] - origin[s]).cross(point_gradient_[i]);
         for (int k = 0; k < 3; ++k) {
@@ -185,6 +226,9 @@ class PoseCorrectionObjective::Impl {
           position_grad[position_axes_ * n + k] += (1 - a) * gp;
           position_grad[position_axes_ * (n + 1) + k] += a * gp;
         }
+      }
+      for (std::size_t k = 0; k < (joint_ ? kJointParams : 0); ++k) {
+        grad[prior_size() + k] = kappa_ * kCalibrationUnit[k] * joint_grad[k];
       }
     }
     ++evaluations_;
@@ -308,6 +352,7 @@ class PoseCorrectionObjective::Impl {
   double prior_std_;
   double position_prior_std_;
   int position_axes_;  // 0: positions not corrected
+  bool joint_;
   double kappa_ = 0;
   WorldCloud cloud_;
   PairList pairs_;
@@ -323,9 +368,9 @@ PoseCorrectionObjective::PoseCorrectionObjective(const LidarLog& log, const Traj
                                                  const CostOptions& cost_options,
                                                  const PoseCorrection& nodes, double prior_std,
                                                  double data_weight, double position_prior_std,
-                                                 int position_axes)
+                                                 int position_axes, bool joint_calibration)
     : impl_(std::make_unique<Impl>(log, trajectory, calib, cost_options, nodes, prior_std,
-                                   position_prior_std, position_axes)),
+                                   position_prior_std, position_axes, joint_calibration)),
       data_weight_(data_weight) {}
 PoseCorrectionObjective::~PoseCorrectionObjective() = default;
 std::size_t PoseCorrectionObjective::size() const { return impl_->size(); }
@@ -334,6 +379,9 @@ double PoseCorrectionObjective::operator()(const double* u, double* grad) {
 }
 PoseCorrection PoseCorrectionObjective::correction(const double* u) const {
   return impl_->correction(u);
+}
+Calibration PoseCorrectionObjective::calibration(const double* u) const {
+  return impl_->calibration(u);
 }
 int PoseCorrectionObjective::evaluations() const { return impl_->evaluations(); }
 double PoseCorrectionObjective::rms_shift(const PoseCorrection& c) { return impl_->rms_shift(c); }
@@ -455,6 +503,7 @@ PoseCorrectionReport estimate_pose_correction(const LidarLog& log, const Traject
   const PoseCorrection nodes = PoseCorrection::zero_over(trajectory, options.node_spacing);
   const double span = trajectory.end_time() - trajectory.begin_time();
   report.correction = nodes;
+  report.calibration = calib;
   if (!(rotation_noise > 0)) {
     report.termination = "no pose noise";
     return report;
@@ -466,9 +515,12 @@ PoseCorrectionReport estimate_pose_correction(const LidarLog& log, const Traject
   report.position_prior_std = options.prior_factor * options.position_noise / root;
 
   const LidarLog thinned = options.stride > 1 ? log.thinned(options.stride) : LidarLog{};
+  CostOptions correction_cost = cost_options;
+  if (options.min_scan_gap > 0) correction_cost.min_scan_gap = options.min_scan_gap;
   PoseCorrectionObjective objective(options.stride > 1 ? thinned : log, trajectory, calib,
-                                    cost_options, nodes, report.prior_std, options.data_weight,
-                                    report.position_prior_std, options.position_axes);
+                                    correction_cost, nodes, report.prior_std, options.data_weight,
+                                    report.position_prior_std, options.position_axes,
+                                    options.joint_calibration);
   std::vector<double> u(objective.size(), 0.0);
   auto f = [](unsigned, const double* x, double* grad, void* data) {
     return (*static_cast<PoseCorrectionObjective*>(data))(x, grad);
@@ -493,6 +545,7 @@ PoseCorrectionReport estimate_pose_correction(const LidarLog& log, const Traject
   report.evaluations = objective.evaluations();
   if (value < report.initial_objective) {
     report.correction = objective.correction(u.data());
+    report.calibration = objective.calibration(u.data());
     if (options.project_out_calibration) project_out_calibration(trajectory, &report.correction);
     report.rms_shift = objective.rms_shift(report.correction);
   }
@@ -532,10 +585,13 @@ CorrectedCalibrationReport calibrate_correcting_poses(
     report.calibration.seconds += report.corrections.back().seconds;
     // A correction that moves the points by a small part of the kernel cannot move the search
     // much: stop there rather than pay for another search.
-    if (report.corrections.back().rms_shift < correction.min_shift * last_cost.sigma) break;
+    if (!correction.joint_calibration &&
+        report.corrections.back().rms_shift < correction.min_shift * last_cost.sigma) {
+      break;
+    }
     const Trajectory corrected = report.corrections.back().correction.apply(trajectory);
     CalibrateOptions from = options;
-    from.initial = report.calibration.result;
+    from.initial = report.corrections.back().calibration;
     from.box_centre = options.box_centre.value_or(options.initial);
     const CalibrationReport r =
         calibrate_coarse_to_fine(final_log, corrected, cost_options, {again}, from, make_backend);

@@ -8,6 +8,8 @@
 
 #include "rqecal/cost.hpp"
 #include "rqecal/error.hpp"
+#include "rqecal/geometry.hpp"
+#include "rqecal/simulate.hpp"
 
 using namespace rqecal;
 
@@ -658,4 +660,44 @@ TEST(Cost, NoOverlapIsAnError) {
     EXPECT_NE(std::string(e.what()).find("no scan lies within the pose time span"),
               std::string::npos);
   }
+}
+
+// The plane smear (CostOptions::plane_smear) lies in each point's surface: on the simulated room's
+// end walls (x = +-5 m), noise-free, its covariance is s^2 along y and z and none along x.
+TEST(Cost, PlaneSmearLiesInTheSurface) {
+  SimOptions sim;
+  sim.env = "room";
+  sim.duration = 2;
+  sim.beam_step = deg2rad(1);
+  sim.range_noise = 0;
+  sim.pose_noise_pos = 0;
+  sim.pose_noise_rot = 0;
+  const SimLog log = simulate(sim);
+  CostOptions options;
+  options.kind = CostKind::kPointMean;
+  options.taper = true;
+  options.radius = 0.3;
+  options.plane_smear = 0.2;
+  const double s2 = options.plane_smear * options.plane_smear;
+  const LidarLog scans = log.lidar_log();
+  const Trajectory poses = log.trajectory();
+  CostFunction cost(scans, poses, options, make_cpu_backend());
+  cost.evaluate(log.truth);
+  const WorldCloud& cloud = cost.cloud();
+  std::size_t wall = 0, smeared = 0;
+  for (std::size_t i = 0; i < cloud.size(); ++i) {
+    const Eigen::Vector3d& p = cloud.p_G[i];
+    // More than the radius from the other walls, the floor, the ceiling and the furniture.
+    if (std::abs(p.x()) < 5 - 1e-3 || p.y() < -3.7 || p.y() > 0.2 || p.z() < 0.3 || p.z() > 2.7) {
+      continue;
+    }
+    ++wall;
+    const SymMat3& c = cloud.cov[i];
+    if (c[0] + c[3] + c[5] == 0) continue;  // no plane found
+    ++smeared;
+    EXPECT_NEAR(c[3] + c[5], 2 * s2, 1e-3 * s2);  // the trace lies in y and z
+    EXPECT_LT(c[0], s2 * std::pow(std::sin(deg2rad(1)), 2)) << "normal more than 1 deg off x";
+  }
+  EXPECT_GT(wall, 500u);
+  EXPECT_GT(smeared, 0.9 * static_cast<double>(wall));
 }

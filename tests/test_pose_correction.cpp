@@ -71,10 +71,17 @@ TEST(PoseCorrection, GradientMatchesCentralDifferences) {
   const LidarLog log = sim.lidar_log();
   const Trajectory poses = smooth_trajectory(sim.trajectory(), 0.2);
   const PoseCorrection nodes = PoseCorrection::zero_over(poses, 0.25);
-  // Rotations alone, then with positions on three and on two axes (1 cm prior per node).
-  for (const auto& [position_std, axes] : {std::pair{0.0, 3}, {0.01, 3}, {0.01, 2}}) {
+  // Rotations alone, then with positions on three and on two axes (1 cm prior per node), then
+  // with the calibration free too.
+  struct Case {
+    double position_std;
+    int axes;
+    bool joint;
+  };
+  for (const auto& [position_std, axes, joint] :
+       {Case{0.0, 3, false}, {0.01, 3, false}, {0.01, 2, false}, {0.01, 3, true}}) {
     PoseCorrectionObjective objective(log, poses, sim.truth, point_mean(), nodes, deg2rad(0.2),
-                                      0.03, position_std, axes);
+                                      0.03, position_std, axes, joint);
     std::mt19937 rng(7);
     std::normal_distribution<double> normal(0, 0.5);
     std::vector<double> u(objective.size());
@@ -82,16 +89,31 @@ TEST(PoseCorrection, GradientMatchesCentralDifferences) {
     std::vector<double> grad(u.size());
     objective(u.data(), grad.data());
     const double h = 1e-3;  // 0.0002 deg or 10 um: the pairs crossing the radius do not show
-    for (std::size_t k = 0; k < u.size(); k += 7) {
+    const auto central = [&](std::size_t k, double step) {
       std::vector<double> up = u, down = u;
-      up[k] += h;
-      down[k] -= h;
-      const double numeric =
-          (objective(up.data(), nullptr) - objective(down.data(), nullptr)) / (2 * h);
+      up[k] += step;
+      down[k] -= step;
+      return (objective(up.data(), nullptr) - objective(down.data(), nullptr)) / (2 * step);
+    };
+    // Every 7th coordinate, and the calibration's seven when they are free.
+    std::vector<std::size_t> coordinates;
+    for (std::size_t k = 0; k < u.size(); k += 7) coordinates.push_back(k);
+    for (std::size_t k = u.size() - (joint ? 7 : 0); k < u.size(); ++k) coordinates.push_back(k);
+    int jumps = 0;
+    for (const std::size_t k : coordinates) {
+      double numeric = central(k, h);
+      // The cost jumps where a point's last partner leaves the radius (its mean drops out of the
+      // average); a stencil across such a jump disagrees with one a tenth as wide.
+      const double narrow = central(k, h / 10);
+      if (std::abs(numeric - narrow) > 1e-3 * std::abs(narrow) + 1e-3) {
+        ++jumps;
+        numeric = narrow;
+      }
       EXPECT_NEAR(grad[k], numeric, 1e-5 * std::abs(numeric) + 1e-5)
           << "coordinate " << k << " of " << u.size() << ", position std " << position_std << ", "
-          << axes << " axes";
+          << axes << " axes" << (joint ? ", calibration free" : "");
     }
+    EXPECT_LE(jumps, 2) << "stencils across a jump";
   }
 }
 

@@ -152,6 +152,12 @@ struct CostFlags {
     cmd->add_option("--pose-sigma-rot-deg", pose_sigma_rot_deg,
                     "Pose rotation standard deviation, degrees")
         ->capture_default_str();
+    cmd->add_option("--plane-smear", options.plane_smear,
+                    "Research: add this in-plane std deviation (m) along each point's surface "
+                    "(calibrate: in the last stage), its normal from its partners at the first "
+                    "evaluation; it takes the room's kernel bias out and hurts Plane City "
+                    "(docs/cost.md)")
+        ->capture_default_str();
     cmd->add_option("--range-sigma", options.range_sigma,
                     "Lidar range noise std deviation, m, added to each point's covariance along "
                     "its beam")

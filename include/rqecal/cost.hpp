@@ -41,6 +41,16 @@ struct CostOptions {
   // Where the neighbour pairs come from: true lets a backend that can (OpenCL) search them on the
   // device with a uniform grid; false, or a backend that cannot, uses the host's FLANN pair list.
   bool device_grid = true;
+  // Research: > 0 adds plane_smear^2 (I - n n^T) to each point's covariance, n the point's
+  // surface normal (the least principal axis of its partners within the radius at the first
+  // evaluation, held in the world), so that the kernel measures distance across the surface
+  // more than along it (m).
+  double plane_smear = 0;
+  // Research: calibrate_coarse_to_fine smears in its coarse stages too, not only in the last.
+  bool plane_smear_coarse = false;
+  // Research: smear only points whose partners lie on a plane: the least principal variance at
+  // most this fraction of the middle one (posts and corners keep the isotropic kernel).
+  double plane_flatness = 1;
   bool IsValid(std::string* why) const;
 };
 
@@ -92,6 +102,7 @@ class CostFunction {
 
  private:
   KernelSums list_sum();  // over the FLANN pair list, with the skin
+  void estimate_smear();  // options_.plane_smear: smear_ from the cloud as it is
   KernelParams kernel_params() const;
 
   const LidarLog& log_;
@@ -106,6 +117,7 @@ class CostFunction {
   PairList candidates_;
   SkinAnchor candidates_at_;  // where the points were at the last search
   std::size_t neighbour_searches_ = 0;
+  std::vector<SymMat3> smear_;  // options_.plane_smear: each point's in-plane covariance
 };
 
 }  // namespace rqecal

@@ -45,6 +45,13 @@ struct PoseCorrectionOptions {
   // rotations' least-squares fit by R(t_n) a (an extrinsic rotation), and the positions' by
   // b + R(t_n) c + d t(t_n) (offset, lever arm, scale).
   bool project_out_calibration = false;
+  // Research: the calibration's seven parameters (x, y, z, roll, pitch, yaw, scale) are free in
+  // the correction too, with no prior, so that the prior alone says which slow motion is the
+  // extrinsic's and which the noise's; the search after the correction starts from that
+  // calibration.
+  bool joint_calibration = false;
+  // Research: the scan gap of the correction's pairs; 0: the cost's own.
+  std::uint32_t min_scan_gap = 0;
   // The lidar points the correction uses: every stride-th of those the final search uses. 0
   // (calibrate_correcting_poses only): the smallest stride that leaves at most max_pairs of the
   // final evaluation's pairs (they fall as the stride squared), which bounds its time.
@@ -87,11 +94,13 @@ class PoseCorrectionObjective {
   PoseCorrectionObjective(const LidarLog& log, const Trajectory& trajectory,
                           const Calibration& calib, const CostOptions& cost_options,
                           const PoseCorrection& nodes, double prior_std, double data_weight,
-                          double position_prior_std = 0, int position_axes = 3);
+                          double position_prior_std = 0, int position_axes = 3,
+                          bool joint_calibration = false);
   ~PoseCorrectionObjective();
   std::size_t size() const;                          // 3 per node
   double operator()(const double* u, double* grad);  // grad may be null
   PoseCorrection correction(const double* u) const;
+  Calibration calibration(const double* u) const;  // the given one unless joint_calibration
   int evaluations() const;
   double rms_shift(const PoseCorrection& c);  // how far c moves the points, rms, m
 
@@ -116,6 +125,7 @@ PoseCorrection true_slow_residual(const Trajectory& smoothed, const Trajectory& 
 
 struct PoseCorrectionReport {
   PoseCorrection correction;
+  Calibration calibration;  // the given one unless options.joint_calibration
   double prior_std = 0;    // rad per node
   double position_prior_std = 0;  // egomotion units per node; 0: positions not corrected
   std::size_t stride = 1;  // of the returns it was given
