@@ -75,6 +75,7 @@ int main(int argc, char** argv) {
   double plane_smear = 0;
   bool plane_smear_coarse = false;
   double plane_flatness = 1;
+  double plane_max_tilt_deg = 90;
   int correction_positions = 0;
   app.add_option("--envs", envs, "Environments, comma-separated")->capture_default_str();
   app.add_option("--seeds", seeds, "Trajectories per environment (seeds 1..N)")
@@ -102,6 +103,9 @@ int main(int argc, char** argv) {
   app.add_option("--plane-flatness", plane_flatness,
                  "Research: smear only points whose least principal variance is at most this "
                  "fraction of the middle one")
+      ->capture_default_str();
+  app.add_option("--plane-max-tilt-deg", plane_max_tilt_deg,
+                 "Research: smear only points whose normal is within this angle of vertical")
       ->capture_default_str();
   app.add_option("--radius", radius,
                  "Neighbour radius, m (0: 3 sqrt(2) sigma, as rqecal calibrate)")
@@ -283,6 +287,7 @@ int main(int argc, char** argv) {
       cost_options.plane_smear = plane_smear;
       cost_options.plane_smear_coarse = plane_smear_coarse;
       cost_options.plane_flatness = plane_flatness;
+      cost_options.plane_max_tilt = deg2rad(plane_max_tilt_deg);
       CalibrateOptions options;
       options.initial = log.initial;
       if (fix_scale) options.initial.scale = log.truth.scale;

@@ -156,6 +156,7 @@ void CostFunction::estimate_smear() {
     if (solver.eigenvalues()(1) < 0.01 * solver.eigenvalues()(2)) continue;
     if (solver.eigenvalues()(0) > options_.plane_flatness * solver.eigenvalues()(1)) continue;
     const Eigen::Vector3d normal = solver.eigenvectors().col(0);
+    if (std::abs(normal.z()) < std::cos(options_.plane_max_tilt)) continue;
     const Eigen::Matrix3d S = s2 * (Eigen::Matrix3d::Identity() - normal * normal.transpose());
     smear_[i] = {S(0, 0), S(0, 1), S(0, 2), S(1, 1), S(1, 2), S(2, 2)};
   }

@@ -106,6 +106,7 @@ struct CostFlags {
   std::string poses, scans, backend = "opencl", device, neighbours = "grid", cost, cutoff = "auto";
   CostOptions options;
   double pose_sigma_rot_deg = 0;
+  double plane_max_tilt_deg = 90;
   double smooth_poses = 0;
   double smooth_ranges_deg = 0;
   std::string thin = "1";
@@ -158,6 +159,10 @@ struct CostFlags {
                     "evaluation; it takes the room's kernel bias out and hurts Plane City "
                     "(docs/cost.md)")
         ->capture_default_str();
+    cmd->add_option("--plane-max-tilt-deg", plane_max_tilt_deg,
+                    "Research: --plane-smear only where the normal is within this many degrees "
+                    "of vertical (floors and ceilings)")
+        ->capture_default_str();
     cmd->add_option("--range-sigma", options.range_sigma,
                     "Lidar range noise std deviation, m, added to each point's covariance along "
                     "its beam")
@@ -195,6 +200,7 @@ struct CostFlags {
   CostOptions cost_options() const {
     CostOptions o = options;
     o.pose_sigma_rot = deg2rad(pose_sigma_rot_deg);
+    o.plane_max_tilt = deg2rad(plane_max_tilt_deg);
     o.device_grid = neighbours == "grid";
     o.kind = cost_kind_from_name(cost);
     o.taper = cutoff == "taper" || (cutoff == "auto" && o.kind != CostKind::kPaper);

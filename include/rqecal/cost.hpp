@@ -51,6 +51,9 @@ struct CostOptions {
   // Research: smear only points whose partners lie on a plane: the least principal variance at
   // most this fraction of the middle one (posts and corners keep the isotropic kernel).
   double plane_flatness = 1;
+  // Research: smear only points whose normal is within this angle of the world's vertical (rad;
+  // floors and ceilings), pi / 2: any.
+  double plane_max_tilt = 1.5707963267948966;
   bool IsValid(std::string* why) const;
 };
 
