@@ -49,6 +49,12 @@ bool CostOptions::IsValid(std::string* why) const {
   if (!(plane_smear >= 0) || !std::isfinite(plane_smear)) {
     return bad("plane_smear must not be negative");
   }
+  if (!(plane_flatness > 0) || !std::isfinite(plane_flatness)) {
+    return bad("plane_flatness must be > 0");
+  }
+  if (!(plane_max_tilt >= 0 && plane_max_tilt <= 1.5707963267948966)) {
+    return bad("plane_max_tilt must lie in [0, 90] degrees");
+  }
   return true;
 }
 
