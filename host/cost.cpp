@@ -174,7 +174,12 @@ CostEvaluation CostFunction::evaluate(const Calibration& calib) {
   project(log_, trajectory_, calib, Q_, &cloud_, options_.range_sigma);
   require_overlap(cloud_, log_, trajectory_, calib);
   if (options_.plane_smear > 0) {
-    if (smear_.size() != cloud_.size()) estimate_smear();
+    // Scans drop out only at the log's ends (the time offset), so the first scan and the size
+    // say whether the points are still the ones the normals were found for.
+    if (smear_.size() != cloud_.size() || smear_first_scan_ != cloud_.scan.front()) {
+      estimate_smear();
+      smear_first_scan_ = cloud_.scan.front();
+    }
     for (std::size_t i = 0; i < cloud_.size(); ++i) {
       for (int k = 0; k < 6; ++k) cloud_.cov[i][k] += smear_[i][k];
     }

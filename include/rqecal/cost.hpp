@@ -121,6 +121,7 @@ class CostFunction {
   SkinAnchor candidates_at_;  // where the points were at the last search
   std::size_t neighbour_searches_ = 0;
   std::vector<SymMat3> smear_;  // options_.plane_smear: each point's in-plane covariance
+  std::uint32_t smear_first_scan_ = 0;  // the scan of the first point smear_ was found for
 };
 
 }  // namespace rqecal
