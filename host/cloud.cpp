@@ -97,7 +97,7 @@ void project(const LidarLog& log, const Trajectory& trajectory, const Calibratio
             const Eigen::Vector3d b = pose.R_k * (R_C_L * log.points_L[n]) / range;
             S += range_var * b * b.transpose();
           }
-          c = {S(0, 0), S(0, 1), S(0, 2), S(1, 1), S(1, 2), S(2, 2)};
+          c = to_sym(S);
         }
         cloud->cov[out] = c;
       }

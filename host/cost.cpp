@@ -52,7 +52,7 @@ bool CostOptions::IsValid(std::string* why) const {
   if (!(plane_flatness > 0) || !std::isfinite(plane_flatness)) {
     return bad("plane_flatness must be > 0");
   }
-  if (!(plane_max_tilt >= 0 && plane_max_tilt <= 1.5707963267948966)) {
+  if (!(plane_max_tilt >= 0 && plane_max_tilt <= kPi / 2)) {
     return bad("plane_max_tilt must lie in [0, 90] degrees");
   }
   return true;
@@ -87,10 +87,8 @@ void require_overlap(const WorldCloud& cloud, const LidarLog& log, const Traject
 }
 
 double largest_eigenvalue(const SymMat3& c) {
-  Eigen::Matrix3d S;
-  S << c[0], c[1], c[2], c[1], c[3], c[4], c[2], c[4], c[5];
   Eigen::SelfAdjointEigenSolver<Eigen::Matrix3d> solver;
-  solver.computeDirect(S, Eigen::EigenvaluesOnly);
+  solver.computeDirect(from_sym(c), Eigen::EigenvaluesOnly);
   return solver.eigenvalues()(2);
 }
 
@@ -141,14 +139,17 @@ void CostFunction::estimate_smear() {
   std::vector<Eigen::Vector3d> sum(n, Eigen::Vector3d::Zero());
   std::vector<Eigen::Matrix3d> outer(n, Eigen::Matrix3d::Zero());
   std::vector<int> count(n, 0);
+  // Each point's partners relative to it: j is at +d from i, and i at -d from j.
   for (std::size_t e = 0; e < pairs.size(); ++e) {
-    for (const auto& [i, j] :
-         {std::pair{pairs.first[e], pairs.second[e]}, std::pair{pairs.second[e], pairs.first[e]}}) {
-      const Eigen::Vector3d d = cloud_.p_G[j] - cloud_.p_G[i];
-      sum[i] += d;
-      outer[i] += d * d.transpose();
-      ++count[i];
-    }
+    const std::uint32_t i = pairs.first[e], j = pairs.second[e];
+    const Eigen::Vector3d d = cloud_.p_G[j] - cloud_.p_G[i];
+    const Eigen::Matrix3d dd = d * d.transpose();
+    sum[i] += d;
+    sum[j] -= d;
+    outer[i] += dd;
+    outer[j] += dd;
+    ++count[i];
+    ++count[j];
   }
   const double s2 = options_.plane_smear * options_.plane_smear;
   smear_.assign(n, SymMat3{0, 0, 0, 0, 0, 0});
@@ -163,8 +164,7 @@ void CostFunction::estimate_smear() {
     if (solver.eigenvalues()(0) > options_.plane_flatness * solver.eigenvalues()(1)) continue;
     const Eigen::Vector3d normal = solver.eigenvectors().col(0);
     if (std::abs(normal.z()) < std::cos(options_.plane_max_tilt)) continue;
-    const Eigen::Matrix3d S = s2 * (Eigen::Matrix3d::Identity() - normal * normal.transpose());
-    smear_[i] = {S(0, 0), S(0, 1), S(0, 2), S(1, 1), S(1, 2), S(2, 2)};
+    smear_[i] = to_sym(s2 * (Eigen::Matrix3d::Identity() - normal * normal.transpose()));
   }
 }
 

@@ -19,6 +19,15 @@ namespace rqecal {
 // Symmetric 3x3 matrix, upper triangle: xx, xy, xz, yy, yz, zz.
 using SymMat3 = std::array<double, 6>;
 
+inline SymMat3 to_sym(const Eigen::Matrix3d& S) {
+  return {S(0, 0), S(0, 1), S(0, 2), S(1, 1), S(1, 2), S(2, 2)};
+}
+inline Eigen::Matrix3d from_sym(const SymMat3& c) {
+  Eigen::Matrix3d S;
+  S << c[0], c[1], c[2], c[1], c[3], c[4], c[2], c[4], c[5];
+  return S;
+}
+
 struct WorldCloud {
   std::vector<Eigen::Vector3d> p_G;  // metres
   std::vector<SymMat3> cov;          // point covariance, m^2

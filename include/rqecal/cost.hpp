@@ -53,7 +53,7 @@ struct CostOptions {
   double plane_flatness = 1;
   // Research: smear only points whose normal is within this angle of the world's vertical (rad;
   // floors and ceilings), pi / 2: any.
-  double plane_max_tilt = 1.5707963267948966;
+  double plane_max_tilt = kPi / 2;
   bool IsValid(std::string* why) const;
 };
 
