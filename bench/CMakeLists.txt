@@ -11,11 +11,13 @@ target_link_libraries(paper_study PRIVATE rqecal CLI11::CLI11)
 # the largest error measured over the five environments (bench/RESULTS.md; 2x leaves room for
 # another CPU's rounding), looser than the paper's table: they catch regressions, they do not
 # claim the paper's accuracy. y's was re-set by the same rule when the coarse stages' strides
-# doubled (the 10-seed study judged that change; bench/RESULTS.md).
+# doubled, and z's when the partner floor became the default (Plane City's z 55 mm on this one
+# log; the 10-seed studies judged both changes; bench/RESULTS.md). z's bound is now above the
+# start's 50 mm, so for z this guards against blow-ups only.
 if(RQECAL_BUILD_TESTS)
   add_test(NAME paper_study_reduced
            COMMAND paper_study --seeds 1 --duration 10 --beam-deg 1
-                   --max-errors 16,15,52,0.23,0.6,0.45,7.5
+                   --max-errors 16,15,111,0.23,0.6,0.45,7.5
                    --out ${CMAKE_CURRENT_BINARY_DIR}/paper_study_reduced)
   set_tests_properties(paper_study_reduced PROPERTIES TIMEOUT 1200)
 endif()

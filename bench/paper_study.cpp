@@ -72,6 +72,7 @@ int main(int argc, char** argv) {
   int correct_poses = -1;
   PoseCorrectionOptions correction;
   std::string oracle = "none";
+  double partner_floor = CostOptions{}.partner_floor;
   double plane_smear = 0;
   bool plane_smear_coarse = false;
   double plane_flatness = 1;
@@ -94,6 +95,9 @@ int main(int argc, char** argv) {
   app.add_option("--schedule", schedule, "auto (coarse stages first, as rqecal calibrate) or none")
       ->capture_default_str();
   app.add_option("--sigma", sigma, "Kernel standard deviation, m")->capture_default_str();
+  app.add_option("--partner-floor", partner_floor,
+                 "point-mean: each point counts W / (W + floor), W its partners' weight")
+      ->capture_default_str();
   app.add_option("--plane-smear", plane_smear,
                  "Research: the in-plane std deviation added along each point's surface in the "
                  "last stage, m")
@@ -284,6 +288,7 @@ int main(int argc, char** argv) {
       cost_options.kind = cost_kind_from_name(cost);
       cost_options.taper = cutoff == "taper";
       cost_options.min_scan_gap = min_scan_gap;
+      cost_options.partner_floor = partner_floor;
       cost_options.plane_smear = plane_smear;
       cost_options.plane_smear_coarse = plane_smear_coarse;
       cost_options.plane_flatness = plane_flatness;

@@ -46,6 +46,9 @@ bool CostOptions::IsValid(std::string* why) const {
   if (!(range_sigma >= 0) || !std::isfinite(range_sigma)) {
     return bad("range_sigma must not be negative");
   }
+  if (!(partner_floor >= 0) || !std::isfinite(partner_floor)) {
+    return bad("partner_floor must not be negative");
+  }
   if (!(plane_smear >= 0) || !std::isfinite(plane_smear)) {
     return bad("plane_smear must not be negative");
   }
@@ -129,6 +132,7 @@ KernelParams CostFunction::kernel_params() const {
           paper ? 0 : options_.min_scan_gap,
           options_.taper,
           options_.kind == CostKind::kPointMean,
+          options_.partner_floor,
           skin_};
 }
 

@@ -63,8 +63,9 @@ class CpuBackend final : public CostBackend {
     }
     for (std::size_t i = 0; params.per_point && i < cloud.size(); ++i) {
       if (!(point_weight[i] > 0)) continue;
-      sums.pair_sum += point_sum[i] / point_weight[i];
-      sums.weight_sum += 1;
+      const double floored = point_weight[i] + params.partner_floor;
+      sums.pair_sum += point_sum[i] / floored;
+      sums.weight_sum += point_weight[i] / floored;
     }
     for (std::size_t i = 0; params.min_scan_gap == 0 && i < cloud.size(); ++i) {
       sums.self_sum += gaussian(Eigen::Vector3d::Zero(), cloud.cov[i], cloud.cov[i], s2);

@@ -117,6 +117,7 @@ class PoseCorrectionObjective::Impl {
         calib_(calib),
         gap_(cost_options.min_scan_gap),
         sigma_(cost_options.sigma),
+        floor_(cost_options.partner_floor),
         nodes_(std::move(nodes)),
         prior_std_(prior_std),
         position_prior_std_(position_prior_std),
@@ -270,7 +271,8 @@ class PoseCorrectionObjective::Impl {
   }
 
   // The point-mean cost with taper over the kept pairs, and dC/dp_i when asked:
-  //   C = -(1/P) sum_i A_i / B_i,  A_i = sum_j w_ij N_ij,  B_i = sum_j w_ij,
+  //   C = -M / U,  M = sum_i A_i / (B_i + F),  U = sum_i B_i / (B_i + F)  (points with B_i > 0),
+  //   A_i = sum_j w_ij N_ij,  B_i = sum_j w_ij,  F the partner floor (0: U counts the points),
   //   w = (1 - d^2/r^2)^2,  N = (4 pi sigma^2)^(-3/2) exp(-d^2 / (4 sigma^2)).
   double point_mean(std::vector<Eigen::Vector3d>* grad, std::size_t* points) {
     const std::size_t n = cloud_.size();
@@ -300,7 +302,7 @@ class PoseCorrectionObjective::Impl {
     });
     std::vector<double>& mean = A_[0];  // each point's mean from here on
     std::vector<double>& weight = B_[0];
-    double sum = 0;
+    double sum = 0, used = 0;
     *points = 0;
     for (std::size_t i = 0; i < n; ++i) {
       if (parallel) {
@@ -309,12 +311,14 @@ class PoseCorrectionObjective::Impl {
       }
       if (weight[i] > 0) {
         ++*points;
+        weight[i] += floor_;  // B_i + F from here on
         mean[i] /= weight[i];
         sum += mean[i];
+        used += (weight[i] - floor_) / weight[i];
       }
     }
     if (*points == 0) return 0;
-    const double P = static_cast<double>(*points);
+    const double P = used, C = sum / used;  // dU/dB_i = F / (B_i + F)^2
     if (grad) {
       gradient_[0].assign(n, Eigen::Vector3d::Zero());
       gradient_[1].assign(parallel ? n : 0, Eigen::Vector3d::Zero());
@@ -329,7 +333,9 @@ class PoseCorrectionObjective::Impl {
           const Eigen::Vector3d dw = (-4 * q / r2) * d;                   // d w / d d
           const Eigen::Vector3d dwN = N * dw - (w * N * 2 * inv4s2) * d;  // d (w N) / d d
           const Eigen::Vector3d gi =
-              -((dwN - mean[i] * dw) / weight[i] + (dwN - mean[j] * dw) / weight[j]) / P;
+              -((dwN - mean[i] * dw) / weight[i] + (dwN - mean[j] * dw) / weight[j] -
+                C * floor_ * (1 / (weight[i] * weight[i]) + 1 / (weight[j] * weight[j])) * dw) /
+              P;
           G[i] += gi;
           G[j] -= gi;
         }
@@ -347,7 +353,7 @@ class PoseCorrectionObjective::Impl {
   const Trajectory& trajectory_;
   Calibration calib_;
   std::uint32_t gap_;
-  double sigma_, radius_ = 0, skin_ = 0;
+  double sigma_, floor_, radius_ = 0, skin_ = 0;
   PoseCorrection nodes_;
   double prior_std_;
   double position_prior_std_;

@@ -119,14 +119,17 @@ inline void reduce_group(__local ulong* halves, __local uint* counts, const ulon
   }
 }
 
-// A point's mean from its exact sums (weighted Gaussians, weights): *mean is its mean in FIX_BITS
-// units, *used 1 in those units when it has a partner with weight, else both 0.
-inline void point_mean(const ulong sum, const ulong weight, ulong* mean, ulong* used) {
+// A point's mean from its exact sums (weighted Gaussians S, weights W, both in FIX_BITS units)
+// and the partner floor F in those units: *mean is S / (W + F) and *used W / (W + F), in FIX_BITS
+// units (with F = 0: the mean, and 1), both 0 without a partner.
+inline void point_mean(const ulong sum, const ulong weight, const REAL floor, ulong* mean,
+                       ulong* used) {
   *mean = 0;
   *used = 0;
   if (weight > 0) {
-    *mean = to_fixed((REAL)sum / (REAL)weight);
-    *used = 1UL << FIX_BITS;
+    const REAL floored = (REAL)weight + floor;
+    *mean = to_fixed((REAL)sum / floored);
+    *used = to_fixed((REAL)weight / floored);
   }
 }
 
@@ -231,7 +234,8 @@ __kernel __attribute__((reqd_work_group_size(WG, 1, 1))) void pair_point_sums(
 // Second pass: the points' means, the number of points with a partner and the pairs, reduced.
 __kernel __attribute__((reqd_work_group_size(WG, 1, 1))) void point_means(
     __global const ulong* point_sums, __global const uint* point_counts, const uint n_points,
-    const int taper, __global ulong* partial_fixed, __global uint* partial_counts) {
+    const int taper, const REAL partner_floor, __global ulong* partial_fixed,
+    __global uint* partial_counts) {
   __local ulong halves[4 * WG];
   __local uint counts[2 * WG];
   const uint i = get_global_id(0);
@@ -240,7 +244,8 @@ __kernel __attribute__((reqd_work_group_size(WG, 1, 1))) void point_means(
   if (i < n_points) {
     count = point_counts[i];
     const ulong weight = point_sums[2 * i + 1];
-    point_mean(point_sums[2 * i], taper ? weight : weight << FIX_BITS, &mean, &used);
+    point_mean(point_sums[2 * i], taper ? weight : weight << FIX_BITS, partner_floor * FIX_ONE,
+               &mean, &used);
   }
   reduce_group(halves, counts, mean, used, count, 0, partial_fixed, partial_counts);
 }

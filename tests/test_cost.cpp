@@ -164,9 +164,9 @@ TEST_P(Backends, TaperWeightsEachPairAndSumsTheWeights) {
 }
 
 // Each point's weighted mean over its partners, averaged over points with a partner, by brute
-// force.
+// force: the sum of S / (W + floor) over points, and in *used the sum of W / (W + floor).
 double brute_point_mean(const WorldCloud& cloud, double r, double sigma, std::uint32_t min_gap,
-                        bool taper, std::size_t* used) {
+                        bool taper, double floor, double* used) {
   double total = 0;
   *used = 0;
   for (std::size_t i = 0; i < cloud.size(); ++i) {
@@ -185,39 +185,81 @@ double brute_point_mean(const WorldCloud& cloud, double r, double sigma, std::ui
       weight += w;
     }
     if (weight > 0) {
-      total += sum / weight;
-      ++*used;
+      total += sum / (weight + floor);
+      *used += weight / (weight + floor);
     }
   }
   return total;
 }
 
 // The per-point mean on the CPU, on the device grid and over the device's pair list (both ends'
-// sums by atomics), with and without point covariances and the taper.
+// sums by atomics), with and without point covariances, the taper and the partner floor.
 TEST(Cost, PointMeanMatchesBruteForce) {
   for (const bool with_covariance : {false, true}) {
     WorldCloud cloud = random_cloud(600, with_covariance, 8);
     for (auto& p : cloud.p_G) p = 0.6 * p;  // dense enough that most points have partners
     for (const bool taper : {false, true}) {
-      SCOPED_TRACE(testing::Message() << "covariance " << with_covariance << " taper " << taper);
-      std::size_t used = 0;
-      const double want = brute_point_mean(cloud, 0.1, 0.03, 3, taper, &used);
-      ASSERT_GT(used, 300u);
-      const KernelParams params{0.1, 0.03, 3, taper, true};
-      PairList pairs;
-      radius_pairs(cloud.p_G, 0.1, &pairs);
-      const KernelSums cpu = make_cpu_backend()->sum(cloud, pairs, params);
-      auto opencl = make_opencl_backend();
-      const KernelSums grid = opencl->grid_sum(cloud, params);
-      const KernelSums list = opencl->sum(cloud, pairs, params);
-      for (const KernelSums& got : {cpu, grid, list}) {
-        EXPECT_NEAR(got.pair_sum, want, 1e-11 * want);
-        EXPECT_EQ(got.weight_sum, static_cast<double>(used));
-        EXPECT_EQ(got.pairs, cpu.pairs);
+      for (const double floor : {0.0, 0.7}) {
+        SCOPED_TRACE(testing::Message() << "covariance " << with_covariance << " taper " << taper
+                                        << " floor " << floor);
+        double used = 0;
+        const double want = brute_point_mean(cloud, 0.1, 0.03, 3, taper, floor, &used);
+        ASSERT_GT(used, 300 * (floor > 0 ? 0.5 : 1.0));
+        KernelParams params{0.1, 0.03, 3, taper, true};
+        params.partner_floor = floor;
+        PairList pairs;
+        radius_pairs(cloud.p_G, 0.1, &pairs);
+        const KernelSums cpu = make_cpu_backend()->sum(cloud, pairs, params);
+        auto opencl = make_opencl_backend();
+        const KernelSums grid = opencl->grid_sum(cloud, params);
+        const KernelSums list = opencl->sum(cloud, pairs, params);
+        for (const KernelSums& got : {cpu, grid, list}) {
+          EXPECT_NEAR(got.pair_sum, want, 1e-11 * want);
+          if (floor == 0) {
+            EXPECT_EQ(got.weight_sum, used);  // the points with a partner, counted
+          } else {
+            EXPECT_NEAR(got.weight_sum, used, 1e-11 * used);
+          }
+          EXPECT_EQ(got.pairs, cpu.pairs);
+        }
       }
     }
   }
   EXPECT_EQ(cost_kind_from_name("point-mean"), CostKind::kPointMean);
+}
+
+// A point whose only partner leaves the radius: without a floor the mean cost steps (two points
+// stop counting), with one it moves by no more than the pair's vanishing taper weight.
+TEST(Cost, PartnerFloorMakesThePointMeanContinuous) {
+  const double r = 0.1, sigma = 0.03;
+  WorldCloud cloud = random_cloud(600, false, 8);
+  for (auto& p : cloud.p_G) p = 0.6 * p;
+  // A lone pair far from the rest, 1e-4 r inside the radius: its taper weight is ~4e-8.
+  cloud.p_G.push_back({5, 5, 5});
+  cloud.p_G.push_back({5 + r * (1 - 1e-4), 5, 5});
+  cloud.cov.resize(cloud.p_G.size(), SymMat3{0, 0, 0, 0, 0, 0});
+  cloud.scan.push_back(0);
+  cloud.scan.push_back(100);
+  auto opencl = make_opencl_backend();
+  const auto cost = [&](double floor) {
+    KernelParams params{r, sigma, 3, true, true};
+    params.partner_floor = floor;
+    const KernelSums s = opencl->grid_sum(cloud, params);
+    return -s.pair_sum / s.weight_sum;
+  };
+  for (const double floor : {0.0, 1.0}) {
+    const double inside = cost(floor);
+    cloud.p_G.back().x() += 2e-4 * r;  // 1e-4 r outside
+    const double outside = cost(floor);
+    cloud.p_G.back().x() -= 2e-4 * r;
+    SCOPED_TRACE(testing::Message()
+                 << "floor " << floor << " inside " << inside << " outside " << outside);
+    if (floor == 0) {
+      EXPECT_GT(std::abs(outside - inside), 1e-3 * std::abs(inside));
+    } else {
+      EXPECT_LT(std::abs(outside - inside), 1e-8 * std::abs(inside));
+    }
+  }
 }
 
 TEST_P(Backends, SinglePointKnownAnswer) {

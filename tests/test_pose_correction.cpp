@@ -72,16 +72,23 @@ TEST(PoseCorrection, GradientMatchesCentralDifferences) {
   const Trajectory poses = smooth_trajectory(sim.trajectory(), 0.2);
   const PoseCorrection nodes = PoseCorrection::zero_over(poses, 0.25);
   // Rotations alone, then with positions on three and on two axes (1 cm prior per node), then
-  // with the calibration free too.
+  // with the calibration free too; without and with the partner floor.
   struct Case {
     double position_std;
     int axes;
     bool joint;
+    double floor;
   };
-  for (const auto& [position_std, axes, joint] :
-       {Case{0.0, 3, false}, {0.01, 3, false}, {0.01, 2, false}, {0.01, 3, true}}) {
-    PoseCorrectionObjective objective(log, poses, sim.truth, point_mean(), nodes, deg2rad(0.2),
-                                      0.03, position_std, axes, joint);
+  for (const auto& [position_std, axes, joint, floor] : {Case{0.0, 3, false, 0.0},
+                                                         {0.01, 3, false, 0.0},
+                                                         {0.01, 2, false, 0.0},
+                                                         {0.01, 3, true, 0.0},
+                                                         {0.0, 3, false, 1.0},
+                                                         {0.01, 3, true, 1.0}}) {
+    CostOptions cost = point_mean();
+    cost.partner_floor = floor;
+    PoseCorrectionObjective objective(log, poses, sim.truth, cost, nodes, deg2rad(0.2), 0.03,
+                                      position_std, axes, joint);
     std::mt19937 rng(7);
     std::normal_distribution<double> normal(0, 0.5);
     std::vector<double> u(objective.size());
@@ -102,16 +109,17 @@ TEST(PoseCorrection, GradientMatchesCentralDifferences) {
     int jumps = 0;
     for (const std::size_t k : coordinates) {
       double numeric = central(k, h);
-      // The cost jumps where a point's last partner leaves the radius (its mean drops out of the
-      // average); a stencil across such a jump disagrees with one a tenth as wide.
+      // Without the floor the cost jumps where a point's last partner leaves the radius (its
+      // mean drops out of the average); a stencil across such a jump disagrees with one a tenth
+      // as wide. With the floor there is no jump to step over.
       const double narrow = central(k, h / 10);
-      if (std::abs(numeric - narrow) > 1e-3 * std::abs(narrow) + 1e-3) {
+      if (floor == 0 && std::abs(numeric - narrow) > 1e-3 * std::abs(narrow) + 1e-3) {
         ++jumps;
         numeric = narrow;
       }
       EXPECT_NEAR(grad[k], numeric, 1e-5 * std::abs(numeric) + 1e-5)
           << "coordinate " << k << " of " << u.size() << ", position std " << position_std << ", "
-          << axes << " axes" << (joint ? ", calibration free" : "");
+          << axes << " axes" << (joint ? ", calibration free" : "") << ", floor " << floor;
     }
     EXPECT_LE(jumps, 2) << "stencils across a jump";
   }

@@ -153,6 +153,12 @@ struct CostFlags {
     cmd->add_option("--pose-sigma-rot-deg", pose_sigma_rot_deg,
                     "Pose rotation standard deviation, degrees")
         ->capture_default_str();
+    cmd->add_option("--partner-floor", options.partner_floor,
+                    "point-mean: a point with partner weight W (its taper weights' sum) counts "
+                    "W / (W + floor) and adds its Gaussians over W + floor, so points gaining or "
+                    "losing their first partner move the cost smoothly (0: each counts 1)")
+        ->check(CLI::NonNegativeNumber)
+        ->capture_default_str();
     cmd->add_option("--plane-smear", options.plane_smear,
                     "Research: add this in-plane std deviation (m) along each point's surface "
                     "(calibrate: in the last stage), its normal from its partners at the first "

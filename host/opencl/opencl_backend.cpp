@@ -692,7 +692,8 @@ class OpenClBackend final : public CostBackend {
     const std::size_t groups = (n_points + wg_ - 1) / wg_;
     ensure_partials(groups);
     set_args(point_means_kernel_, point_sums_, point_counts_, static_cast<cl_uint>(n_points),
-             static_cast<cl_int>(params.taper), partial_fixed_, partial_counts_);
+             static_cast<cl_int>(params.taper), params.partner_floor, partial_fixed_,
+             partial_counts_);
     run(point_means_kernel_, groups);
     KernelSums sums = point_mean_sums(read_partials(partial_fixed_, partial_counts_, groups), params);
     sums.searched = searched;

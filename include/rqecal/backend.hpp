@@ -21,6 +21,10 @@ struct KernelParams {
   bool taper = false;
   // Per-point mean: each point's weighted mean of its partners' Gaussians, summed over points.
   bool per_point = false;
+  // Per-point mean: a point with partner weight W (sum of its w) adds S / (W + floor) to the sum
+  // and W / (W + floor) to the count, S its weighted Gaussians. So a point that gains or loses
+  // its first partner moves the cost smoothly, not by a step (0: S / W and 1).
+  double partner_floor = 0;
   // m. A device grid built with cells of radius + skin finds every pair within the radius until
   // some point has moved more than skin / 2, so it is kept until then (0: rebuilt every time).
   double skin = 0;
@@ -33,7 +37,7 @@ struct KernelSums {
   std::uint64_t pairs = 0;  // counted pairs: |x_i - x_j| <= radius, scans min_scan_gap apart
   bool searched = false;    // a device grid was built for this sum (not kept from before)
   // With per_point, pair_sum is the sum of the points' means and weight_sum the number of points
-  // with a partner.
+  // with a partner (with partner_floor, the sums of S / (W + floor) and W / (W + floor)).
 };
 
 class CostBackend {

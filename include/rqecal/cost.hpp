@@ -7,7 +7,8 @@
 //          (their number); entropy H = -log(-cost). The mean takes away the sum's reward for
 //          point density, which biases the paper's minimum (docs/cost.md).
 //   point-mean: cost = -(mean over points with a partner of each point's mean N over its
-//          partners, the pairs of mean), so that densely sampled points do not outweigh the rest.
+//          partners, the pairs of mean), so that densely sampled points do not outweigh the rest;
+//          with partner_floor F a point's mean is over W + F and it counts W / (W + F).
 //   With taper, every N is weighted by w = (1 - d^2 / r^2)^2 and the means are weighted means.
 #include <memory>
 #include <string>
@@ -41,6 +42,11 @@ struct CostOptions {
   // Where the neighbour pairs come from: true lets a backend that can (OpenCL) search them on the
   // device with a uniform grid; false, or a backend that cannot, uses the host's FLANN pair list.
   bool device_grid = true;
+  // point-mean: each point adds S / (W + partner_floor) and counts W / (W + partner_floor), W its
+  // partners' taper weights, so a point gaining or losing its first partner moves the cost
+  // smoothly instead of by a step (0: every point with a partner counts 1, and the search stops
+  // in the steps; docs/cost.md, "The point-mean's steps").
+  double partner_floor = 1;
   // Research: > 0 adds plane_smear^2 (I - n n^T) to each point's covariance, n the point's
   // surface normal (the least principal axis of its partners within the radius at the first
   // evaluation, held in the world), so that the kernel measures distance across the surface
