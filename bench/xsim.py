@@ -8,8 +8,8 @@ code with them and differs on purpose wherever the paper leaves a choice open:
   a ground plane, no walls);
 - motion (`--motion`): `wander`, every axis a sum of five sinusoids of its own band and
   amplitudes (ours: three, with other amplitudes), or `loop`, an ellipse of 4 x 3 m driven round
-  at about 0.6 m/s with roll, pitch, heave and a wobble in yaw (a near-degenerate motion: on a
-  circle a lateral lever arm and the scale move the points alike);
+  at about 0.6 m/s with roll, pitch, heave and a wobble in yaw (on a circle a lateral lever arm
+  and the scale would move the points alike; the ellipse and the wobble keep them apart);
 - the true calibration: the lidar behind and above the sensor, turned 180 degrees (drawn per
   seed), and a scale far from 1 (a monocular trajectory);
 - timestamps: Unix times (1.7e9 s), the pose stream starting before the lidar's;
@@ -227,8 +227,8 @@ def main():
     ap.add_argument('--scale', type=float, help='true scale, m per unit (default: drawn)')
     ap.add_argument('--yaw', type=float, help='true yaw, degrees (default: drawn near 180)')
     ap.add_argument('--motion', default='wander', choices=['wander', 'loop'],
-                    help='wander: sinusoids on every axis; loop: an ellipse driven round (a '
-                         'near-degenerate motion: the lateral lever arm trades with the scale)')
+                    help='wander: sinusoids on every axis; loop: an ellipse driven round, '
+                         'with tilt, heave and a wobble in yaw')
     a = ap.parse_args()
     simulate(a.world, a.seed, a.duration, a.out, a.pose_noise_pos, a.pose_noise_rot_deg,
              a.scale, a.yaw, a.motion)
