@@ -2,10 +2,16 @@
 #include <gtest/gtest.h>
 #include <sys/wait.h>
 
+#include <Eigen/Geometry>
 #include <array>
+#include <cmath>
 #include <cstdio>
 #include <fstream>
 #include <memory>
+#include <nlohmann/json.hpp>
+#include <string>
+
+#include "rqecal/io.hpp"
 
 namespace {
 
@@ -206,4 +212,59 @@ TEST(Cli, UnknownOptionsAndNamesAreRejected) {
   }
   r = run("frobnicate");
   EXPECT_NE(r.code, 0);
+}
+
+// The bundled example in another world frame (turned 73 degrees and moved 5.4e6 m, as a GNSS
+// frame) and on another clock (Unix time) is the same log up to rounding, so `rqecal calibrate`
+// must end at the same calibration. Before the partner floor it did not: z 26 mm apart, the
+// search stopping in steps of the per-point mean that the rounding chose (docs/cost.md, "The
+// point-mean's steps").
+TEST(Cli, CalibrateIgnoresTheWorldFrameAndTheClock) {
+  const std::string ex = std::string(RQECAL_EXAMPLES) + "/room";
+  const double t0 = 1.7e9;
+  const Eigen::Quaterniond turn(Eigen::AngleAxisd(73 * M_PI / 180, Eigen::Vector3d::UnitZ()));
+  const Eigen::Vector3d shift(4.5e5, 5.4e6, 250);
+  std::string poses, scans;
+  char buf[256];
+  const rqecal::Trajectory bundled = rqecal::load_tum_poses(ex + "/poses.txt");
+  for (const rqecal::Pose& p : bundled.poses()) {
+    const Eigen::Vector3d t = turn * p.t_G_C + shift;
+    const Eigen::Quaterniond q = (turn * p.q_G_C).normalized();
+    std::snprintf(buf, sizeof buf, "%.9f %.9f %.9f %.9f %.12f %.12f %.12f %.12f\n", p.stamp + t0,
+                  t.x(), t.y(), t.z(), q.x(), q.y(), q.z(), q.w());
+    poses += buf;
+  }
+  std::ifstream in(ex + "/scans.txt");
+  for (std::string line; std::getline(in, line);) {
+    if (line.empty() || line[0] == '#') continue;
+    const std::size_t space = line.find(' ');
+    std::snprintf(buf, sizeof buf, "%.9f", std::stod(line.substr(0, space)) + t0);
+    scans += buf + line.substr(space) + "\n";
+  }
+  const std::string init = " --init " + [&] {
+    std::ifstream f(ex + "/init.txt");
+    std::string s;
+    std::getline(f, s);
+    return s;
+  }();
+  const std::string out_a = ::testing::TempDir() + "/rqecal_cli_frame_a.json";
+  const std::string out_b = ::testing::TempDir() + "/rqecal_cli_frame_b.json";
+  const CliRun a = run("calibrate --quiet --poses " + ex + "/poses.txt --scans " + ex +
+                       "/scans.txt" + init + " --out " + out_a);
+  const CliRun b = run("calibrate --quiet --poses " + temp("moved_poses.txt", poses) + " --scans " +
+                       temp("later_scans.txt", scans) + init + " --out " + out_b);
+  ASSERT_EQ(a.code, 0) << a.output;
+  ASSERT_EQ(b.code, 0) << b.output;
+  const auto read = [](const std::string& path) {
+    std::ifstream f(path);
+    return nlohmann::json::parse(f)["calibration"];
+  };
+  const nlohmann::json ca = read(out_a), cb = read(out_b);
+  for (const char* k : {"x", "y", "z"}) {
+    EXPECT_NEAR(ca[k].get<double>(), cb[k].get<double>(), 0.5e-3) << k;
+  }
+  for (const char* k : {"roll", "pitch", "yaw"}) {
+    EXPECT_NEAR(ca[k].get<double>(), cb[k].get<double>(), 0.01) << k << " (degrees)";
+  }
+  EXPECT_NEAR(ca["scale"].get<double>(), cb["scale"].get<double>(), 1e-4);
 }
