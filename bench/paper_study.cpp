@@ -72,11 +72,8 @@ int main(int argc, char** argv) {
   int correct_poses = -1;
   PoseCorrectionOptions correction;
   std::string oracle = "none";
-  double partner_floor = CostOptions{}.partner_floor;
-  double plane_smear = 0;
-  bool plane_smear_coarse = false;
-  double plane_flatness = 1;
-  double plane_max_tilt_deg = 90;
+  CostOptions cost_flags;          // the fields the flags below set, at the library's defaults
+  double plane_max_tilt_deg = 90;  // any normal
   int correction_positions = 0;
   app.add_option("--envs", envs, "Environments, comma-separated")->capture_default_str();
   app.add_option("--seeds", seeds, "Trajectories per environment (seeds 1..N)")
@@ -95,16 +92,16 @@ int main(int argc, char** argv) {
   app.add_option("--schedule", schedule, "auto (coarse stages first, as rqecal calibrate) or none")
       ->capture_default_str();
   app.add_option("--sigma", sigma, "Kernel standard deviation, m")->capture_default_str();
-  app.add_option("--partner-floor", partner_floor,
+  app.add_option("--partner-floor", cost_flags.partner_floor,
                  "point-mean: each point counts W / (W + floor), W its partners' weight")
       ->capture_default_str();
-  app.add_option("--plane-smear", plane_smear,
+  app.add_option("--plane-smear", cost_flags.plane_smear,
                  "Research: the in-plane std deviation added along each point's surface in the "
                  "last stage, m")
       ->capture_default_str();
-  app.add_flag("--plane-smear-coarse", plane_smear_coarse,
+  app.add_flag("--plane-smear-coarse", cost_flags.plane_smear_coarse,
                "Research: smear in the coarse stages too");
-  app.add_option("--plane-flatness", plane_flatness,
+  app.add_option("--plane-flatness", cost_flags.plane_flatness,
                  "Research: smear only points whose least principal variance is at most this "
                  "fraction of the middle one")
       ->capture_default_str();
@@ -282,17 +279,13 @@ int main(int argc, char** argv) {
         }
         poses = residual.apply(poses);
       }
-      CostOptions cost_options;
+      CostOptions cost_options = cost_flags;
+      cost_options.plane_max_tilt = deg2rad(plane_max_tilt_deg);
       cost_options.sigma = sigma;
       cost_options.radius = radius;
       cost_options.kind = cost_kind_from_name(cost);
       cost_options.taper = cutoff == "taper";
       cost_options.min_scan_gap = min_scan_gap;
-      cost_options.partner_floor = partner_floor;
-      cost_options.plane_smear = plane_smear;
-      cost_options.plane_smear_coarse = plane_smear_coarse;
-      cost_options.plane_flatness = plane_flatness;
-      cost_options.plane_max_tilt = deg2rad(plane_max_tilt_deg);
       CalibrateOptions options;
       options.initial = log.initial;
       if (fix_scale) options.initial.scale = log.truth.scale;

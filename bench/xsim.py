@@ -33,18 +33,17 @@ T0 = 1.7e9  # Unix time of the log's start, s
 
 
 # ---------------------------------------------------------------- worlds
-# Axis-aligned boxes (lo, hi, inside): inside boxes are rooms seen from within, the others
-# solids seen from outside; vertical cylinders (x, y, radius, z_lo, z_hi); ground z = 0.
+# Axis-aligned boxes (lo, hi): a ray meets the nearest of its faces whether it starts inside (a
+# room) or outside (a solid); vertical cylinders (x, y, radius, z_lo, z_hi); ground z = 0.
 def make_world(name, rng):
     boxes, cylinders = [], []
-    ground = True
     if name == 'hall':
-        boxes.append((np.array([-12.0, -7.0, 0.0]), np.array([12.0, 7.0, 4.0]), True))
+        boxes.append((np.array([-12.0, -7.0, 0.0]), np.array([12.0, 7.0, 4.0])))
         for x in (-8.0, -3.5, 3.5, 8.0):
             for y in (-4.5, 4.5):
                 cylinders.append((x + rng.uniform(-0.3, 0.3), y, rng.uniform(0.25, 0.4), 0, 4))
-        boxes.append((np.array([6.0, -6.5, 0.0]), np.array([11.5, -4.5, 2.2]), False))
-        boxes.append((np.array([-11.5, 4.0, 0.0]), np.array([-9.0, 6.5, 1.2]), False))
+        boxes.append((np.array([6.0, -6.5, 0.0]), np.array([11.5, -4.5, 2.2])))
+        boxes.append((np.array([-11.5, 4.0, 0.0]), np.array([-9.0, 6.5, 1.2])))
     elif name == 'street':
         for side in (-1, 1):
             x = -20.0
@@ -55,7 +54,7 @@ def make_world(name, rng):
                 y0 = side * (6.0 + setback)
                 y1 = side * (6.0 + setback + depth)
                 boxes.append((np.array([x, min(y0, y1), 0.0]),
-                              np.array([x + w, max(y0, y1), rng.uniform(6, 20)]), False))
+                              np.array([x + w, max(y0, y1), rng.uniform(6, 20)])))
                 x += w + rng.uniform(0.5, 3)
         for x in np.arange(-18, 18, 6.0):
             cylinders.append((x + rng.uniform(-1, 1), rng.choice([-5.2, 5.2]), 0.12, 0, 5))
@@ -66,7 +65,7 @@ def make_world(name, rng):
                 c = rng.uniform(-12, 12, 2)
             half = rng.uniform(0.5, 2.0, 2)
             boxes.append((np.array([c[0] - half[0], c[1] - half[1], 0.0]),
-                          np.array([c[0] + half[0], c[1] + half[1], rng.uniform(1, 4)]), False))
+                          np.array([c[0] + half[0], c[1] + half[1], rng.uniform(1, 4)])))
         for _ in range(10):
             c = rng.uniform(-10, 10, 2)
             while np.linalg.norm(c) < 6:
@@ -74,18 +73,17 @@ def make_world(name, rng):
             cylinders.append((c[0], c[1], rng.uniform(0.1, 0.5), 0, rng.uniform(2, 5)))
     else:
         raise SystemExit(f"xsim.py: unknown world '{name}' (hall, street, yard)")
-    return boxes, cylinders, ground
+    return boxes, cylinders
 
 
 def cast(origin, dirs, world, range_max):
     """Ranges from `origin` along unit `dirs` (N,3) to the nearest surface; inf for none."""
-    boxes, cylinders, ground = world
+    boxes, cylinders = world
     best = np.full(len(dirs), np.inf)
     with np.errstate(divide='ignore', invalid='ignore'):
-        if ground:
-            t = -origin[2] / dirs[:, 2]
-            best = np.where((t > 1e-6) & (t < best), t, best)
-        for lo, hi, inside in boxes:
+        t = -origin[2] / dirs[:, 2]  # the ground, z = 0
+        best = np.where((t > 1e-6) & (t < best), t, best)
+        for lo, hi in boxes:
             # Every face: the plane's hit, kept where it lies within the face's bounds.
             for axis in range(3):
                 for bound in (lo[axis], hi[axis]):
