@@ -126,14 +126,16 @@ KernelSums CostFunction::list_sum() {
 }
 
 KernelParams CostFunction::kernel_params() const {
-  const bool paper = options_.kind == CostKind::kPaper;
-  return {radius_,
-          options_.sigma,
-          paper ? 0 : options_.min_scan_gap,
-          options_.taper,
-          options_.kind == CostKind::kPointMean,
-          options_.partner_floor,
-          skin_};
+  // By name, not position: a field added to KernelParams must not shift the others.
+  KernelParams p;
+  p.radius = radius_;
+  p.sigma = options_.sigma;
+  p.min_scan_gap = options_.kind == CostKind::kPaper ? 0 : options_.min_scan_gap;
+  p.taper = options_.taper;
+  p.per_point = options_.kind == CostKind::kPointMean;
+  p.partner_floor = options_.partner_floor;
+  p.skin = skin_;
+  return p;
 }
 
 void CostFunction::estimate_smear() {
