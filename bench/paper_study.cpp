@@ -99,8 +99,10 @@ int main(int argc, char** argv) {
                  "Research: the in-plane std deviation added along each point's surface in the "
                  "last stage, m")
       ->capture_default_str();
+  app.add_flag("--plane-kernel", cost_flags.plane_kernel,
+               "Research: in the last stage, points on a plane count only the distance across it");
   app.add_flag("--plane-smear-coarse", cost_flags.plane_smear_coarse,
-               "Research: smear in the coarse stages too");
+               "Research: smear (or the plane kernel) in the coarse stages too");
   app.add_option("--plane-flatness", cost_flags.plane_flatness,
                  "Research: smear only points whose least principal variance is at most this "
                  "fraction of the middle one")

@@ -288,7 +288,10 @@ CalibrationReport calibrate_coarse_to_fine(
     CostOptions o = cost_options;
     o.sigma = stages[s].sigma;
     o.radius = stages[s].radius;
-    if (s + 1 < stages.size() && !o.plane_smear_coarse) o.plane_smear = 0;
+    if (s + 1 < stages.size() && !o.plane_smear_coarse) {
+      o.plane_smear = 0;
+      o.plane_kernel = false;
+    }
     const LidarLog thinned = stages[s].stride > 1 ? log.thinned(stages[s].stride) : LidarLog{};
     CostFunction cost(stages[s].stride > 1 ? thinned : log, trajectory, o, make_backend());
     cost.resolve_radius(options.initial);

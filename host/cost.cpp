@@ -52,6 +52,11 @@ bool CostOptions::IsValid(std::string* why) const {
   if (!(plane_smear >= 0) || !std::isfinite(plane_smear)) {
     return bad("plane_smear must not be negative");
   }
+  if (plane_kernel && plane_smear > 0)
+    return bad("plane_kernel and plane_smear exclude each other");
+  if (plane_kernel && (pose_sigma_pos > 0 || pose_sigma_rot > 0 || range_sigma > 0)) {
+    return bad("plane_kernel replaces the points' covariances: no pose or range sigma with it");
+  }
   if (!(plane_flatness > 0) || !std::isfinite(plane_flatness)) {
     return bad("plane_flatness must be > 0");
   }
@@ -135,10 +140,11 @@ KernelParams CostFunction::kernel_params() const {
   p.per_point = options_.kind == CostKind::kPointMean;
   p.partner_floor = options_.partner_floor;
   p.skin = skin_;
+  p.metric = options_.plane_kernel;
   return p;
 }
 
-void CostFunction::estimate_smear() {
+void CostFunction::estimate_planes() {
   const std::size_t n = cloud_.size();
   PairList pairs;
   radius_pairs(cloud_.p_G, radius_, &pairs);
@@ -157,8 +163,7 @@ void CostFunction::estimate_smear() {
     ++count[i];
     ++count[j];
   }
-  const double s2 = options_.plane_smear * options_.plane_smear;
-  smear_.assign(n, SymMat3{0, 0, 0, 0, 0, 0});
+  plane_normal_.assign(n, Eigen::Vector3d::Zero());
   for (std::size_t i = 0; i < n; ++i) {
     if (count[i] < 5) continue;  // too few partners for a plane
     const Eigen::Vector3d mean = sum[i] / count[i];
@@ -170,7 +175,7 @@ void CostFunction::estimate_smear() {
     if (solver.eigenvalues()(0) > options_.plane_flatness * solver.eigenvalues()(1)) continue;
     const Eigen::Vector3d normal = solver.eigenvectors().col(0);
     if (std::abs(normal.z()) < std::cos(options_.plane_max_tilt)) continue;
-    smear_[i] = to_sym(s2 * (Eigen::Matrix3d::Identity() - normal * normal.transpose()));
+    plane_normal_[i] = normal;
   }
 }
 
@@ -179,15 +184,24 @@ CostEvaluation CostFunction::evaluate(const Calibration& calib) {
   const auto start = std::chrono::steady_clock::now();
   project(log_, trajectory_, calib, Q_, &cloud_, options_.range_sigma);
   require_overlap(cloud_, log_, trajectory_, calib);
-  if (options_.plane_smear > 0) {
+  if (options_.plane_smear > 0 || options_.plane_kernel) {
     // Scans drop out only at the log's ends (the time offset), so the first scan and the size
     // say whether the points are still the ones the normals were found for.
-    if (smear_.size() != cloud_.size() || smear_first_scan_ != cloud_.scan.front()) {
-      estimate_smear();
-      smear_first_scan_ = cloud_.scan.front();
+    if (plane_normal_.size() != cloud_.size() || planes_first_scan_ != cloud_.scan.front()) {
+      estimate_planes();
+      planes_first_scan_ = cloud_.scan.front();
     }
+    const double s2 = options_.plane_smear * options_.plane_smear;
+    const Eigen::Matrix3d I = Eigen::Matrix3d::Identity();
     for (std::size_t i = 0; i < cloud_.size(); ++i) {
-      for (int k = 0; k < 6; ++k) cloud_.cov[i][k] += smear_[i][k];
+      const Eigen::Vector3d& n = plane_normal_[i];
+      const bool flat = !n.isZero(0);
+      if (options_.plane_kernel) {  // the metric, not a covariance (KernelParams::metric)
+        cloud_.cov[i] = to_sym(flat ? Eigen::Matrix3d(n * n.transpose()) : I);
+      } else if (flat) {
+        const SymMat3 smear = to_sym(s2 * (I - n * n.transpose()));
+        for (int k = 0; k < 6; ++k) cloud_.cov[i][k] += smear[k];
+      }
     }
     cloud_.zero_covariance = false;
   }

@@ -22,6 +22,12 @@ double gaussian(const Eigen::Vector3d& d, const SymMat3& A, const SymMat3& B, do
   return std::exp(-0.5 * quad / det) / std::sqrt(kTwoPiCubed * det);
 }
 
+// KernelParams::metric: exp(-d^T (A + B) d / (2 s2)) N(0; s2 I), A and B the points' metrics.
+double metric_gaussian(const Eigen::Vector3d& d, const SymMat3& A, const SymMat3& B, double s2) {
+  const Eigen::Matrix3d M = from_sym(A) + from_sym(B);
+  return std::exp(-0.5 * d.dot(M * d) / (2 * s2)) / std::sqrt(kTwoPiCubed * s2 * s2 * s2);
+}
+
 std::uint32_t scan_gap(const WorldCloud& cloud, std::uint32_t i, std::uint32_t j) {
   return cloud.scan[i] > cloud.scan[j] ? cloud.scan[i] - cloud.scan[j]
                                        : cloud.scan[j] - cloud.scan[i];
@@ -49,7 +55,8 @@ class CpuBackend final : public CostBackend {
       const double d2 = d.squaredNorm();
       if (d2 > r2 || scan_gap(cloud, i, j) < params.min_scan_gap) continue;
       const double w = params.taper ? (1 - d2 / r2) * (1 - d2 / r2) : 1.0;
-      const double g = w * gaussian(d, cloud.cov[i], cloud.cov[j], s2);
+      const double g = w * (params.metric ? metric_gaussian(d, cloud.cov[i], cloud.cov[j], s2)
+                                          : gaussian(d, cloud.cov[i], cloud.cov[j], s2));
       ++sums.pairs;
       if (params.per_point) {
         point_sum[i] += g;
@@ -68,7 +75,8 @@ class CpuBackend final : public CostBackend {
       sums.weight_sum += point_weight[i] / floored;
     }
     for (std::size_t i = 0; params.min_scan_gap == 0 && i < cloud.size(); ++i) {
-      sums.self_sum += gaussian(Eigen::Vector3d::Zero(), cloud.cov[i], cloud.cov[i], s2);
+      const SymMat3& c = params.metric ? SymMat3{0, 0, 0, 0, 0, 0} : cloud.cov[i];
+      sums.self_sum += gaussian(Eigen::Vector3d::Zero(), c, c, s2);
     }
     return sums;
   }

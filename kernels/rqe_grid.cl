@@ -35,6 +35,12 @@ __constant int kLanes[16] = {0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 1
 // x, y, z blocks and cov the six covariance blocks (xx xy xz yy yz zz), each `stride` long; the
 // host pads every block by VW entries so that a vector load past the last point stays inside the
 // buffer (those lanes are masked).
+// The pair kernel's form (Points.form): from the points' covariances; isotropic (no cov buffer
+// read); or from their metrics (KernelParams::metric: exp(-d^T (M_i + M_j) d / (2 s2))).
+#define FORM_COVARIANCE 0
+#define FORM_ISOTROPIC 1
+#define FORM_METRIC 2
+
 typedef struct {
   __global const REAL* p;
   __global const REAL* cov;
@@ -42,7 +48,7 @@ typedef struct {
   uint stride;
   REAL r2, s2;
   uint min_gap;
-  int isotropic, taper;
+  int form, taper;
 } Points;
 
 // Per work-item accumulators, one lane per vector lane: exact sums of biased terms
@@ -149,7 +155,9 @@ inline void visit_group(const Points* pts, const Grid* g, const uint first, cons
   const REALV zero = 0;
   __global const REAL* c = pts->cov;
   REALV ci[6];
-  for (int a = 0; a < 6; ++a) ci[a] = pts->isotropic ? zero : VLOAD(0, c + a * n + first);
+  for (int a = 0; a < 6; ++a) {
+    ci[a] = pts->form == FORM_ISOTROPIC ? zero : VLOAD(0, c + a * n + first);
+  }
   const int side = 2 * g->reach + 1, n_rows = side * side;
   for (int k = 0; k < n_rows; ++k) {
     uint b = g->rows[n_rows * c_first + k].x, e = g->rows[n_rows * c_last + k].y;
@@ -187,10 +195,17 @@ inline void visit_group(const Points* pts, const Grid* g, const uint first, cons
       // A candidate no lane counts is skipped, except for the isotropic sum without a scan gap:
       // there some lane nearly always counts, and the branch cost more than it saved; with a
       // gap, the near scans' candidates make it pay (1.1-1.2x, bench/RESULTS.md).
-      if ((!pts->isotropic || pts->min_gap > 0) && !any(ok)) continue;
+      if ((pts->form != FORM_ISOTROPIC || pts->min_gap > 0) && !any(ok)) continue;
       REALV gv;
-      if (pts->isotropic) {
+      if (pts->form == FORM_ISOTROPIC) {
         gv = exp_nonpositive_v(d2 * minus_half_inv_s2);
+      } else if (pts->form == FORM_METRIC) {
+        const REALV mxx = ci[0] + c[j], mxy = ci[1] + c[n + j], mxz = ci[2] + c[2 * n + j];
+        const REALV myy = ci[3] + c[3 * n + j], myz = ci[4] + c[4 * n + j],
+                    mzz = ci[5] + c[5 * n + j];
+        const REALV quad = dx * (mxx * dx + 2.0 * (mxy * dy + mxz * dz)) +
+                           dy * (myy * dy + 2.0 * myz * dz) + dz * mzz * dz;
+        gv = exp_nonpositive_v(quad * (0.5 * minus_half_inv_s2));
       } else {
         const REAL s2 = pts->s2;
         gv = gaussian_of_s_v(dx, dy, dz, ci[0] + c[j] + s2, ci[1] + c[n + j], ci[2] + c[2 * n + j],
@@ -213,8 +228,8 @@ inline void visit_group(const Points* pts, const Grid* g, const uint first, cons
 
 inline Points make_points(__global const REAL* p, __global const REAL* cov,
                           __global const uint* scan, const uint stride, const REAL r2,
-                          const REAL s2, const uint min_gap, const int isotropic, const int taper) {
-  Points pts = {p, cov, scan, stride, r2, s2, min_gap, isotropic, taper};
+                          const REAL s2, const uint min_gap, const int form, const int taper) {
+  Points pts = {p, cov, scan, stride, r2, s2, min_gap, form, taper};
   return pts;
 }
 
@@ -225,12 +240,12 @@ inline Grid make_grid(const REAL lo_y, const REAL lo_z, const REAL h, const REAL
   return g;
 }
 
-#define GRID_KERNEL_ARGS                                                                        \
-  __global const REAL *p, __global const REAL *cov, __global const uint *scan,                  \
-      __global const ulong *cell_keys, __global const uint2 *rows,                              \
-      __global const uint *point_cell, __global const REAL *x0, const uint n_points,            \
-      const uint stride, const REAL lo_y, const REAL lo_z, const REAL h, const REAL move,       \
-      const int reach, const REAL r2, const REAL s2, const uint min_gap, const int isotropic,   \
+#define GRID_KERNEL_ARGS                                                                  \
+  __global const REAL *p, __global const REAL *cov, __global const uint *scan,            \
+      __global const ulong *cell_keys, __global const uint2 *rows,                        \
+      __global const uint *point_cell, __global const REAL *x0, const uint n_points,      \
+      const uint stride, const REAL lo_y, const REAL lo_z, const REAL h, const REAL move, \
+      const int reach, const REAL r2, const REAL s2, const uint min_gap, const int form,  \
       const int taper
 
 // A group's points, one per lane: the exact sum of each point's terms, of their weights (the
@@ -269,7 +284,7 @@ __kernel __attribute__((reqd_work_group_size(WG, 1, 1))) void grid_sum(
   ulong sum = 0, weight = 0, self = 0;
   uint count = 0, flagged = 0;
   if (gid < n_groups) {
-    const Points pts = make_points(p, cov, scan, stride, r2, s2, min_gap, isotropic, taper);
+    const Points pts = make_points(p, cov, scan, stride, r2, s2, min_gap, form, taper);
     const Grid grid = make_grid(lo_y, lo_z, h, move, reach, cell_keys, rows, x0);
     const uint2 group = groups[gid];
     PointSums point;
@@ -281,11 +296,12 @@ __kernel __attribute__((reqd_work_group_size(WG, 1, 1))) void grid_sum(
       count += point.count[l];
       flagged += point.count[l] >= MAX_PARTNERS;
       if (min_gap == 0) {
-        self += to_fixed(isotropic ? 1
-                                   : gaussian_of_s(0, 0, 0, 2 * cov[i] + s2, 2 * cov[n + i],
-                                                   2 * cov[2 * n + i], 2 * cov[3 * n + i] + s2,
-                                                   2 * cov[4 * n + i], 2 * cov[5 * n + i] + s2,
-                                                   s2 * s2 * s2));
+        self += to_fixed(form != FORM_COVARIANCE
+                             ? 1
+                             : gaussian_of_s(0, 0, 0, 2 * cov[i] + s2, 2 * cov[n + i],
+                                             2 * cov[2 * n + i], 2 * cov[3 * n + i] + s2,
+                                             2 * cov[4 * n + i], 2 * cov[5 * n + i] + s2,
+                                             s2 * s2 * s2));
       }
     }
   }
@@ -304,7 +320,7 @@ __kernel __attribute__((reqd_work_group_size(WG, 1, 1))) void grid_point_sums(
     __global ulong* point_sums, __global uint* point_counts) {
   const uint gid = get_global_id(0);
   if (gid >= n_groups) return;
-  const Points pts = make_points(p, cov, scan, stride, r2, s2, min_gap, isotropic, taper);
+  const Points pts = make_points(p, cov, scan, stride, r2, s2, min_gap, form, taper);
   const Grid grid = make_grid(lo_y, lo_z, h, move, reach, cell_keys, rows, x0);
   const uint2 group = groups[gid];
   PointSums point;

@@ -262,6 +262,90 @@ TEST(Cost, PartnerFloorMakesThePointMeanContinuous) {
   }
 }
 
+// The plane kernel (KernelParams::metric): points with a normal n count (n . d)^2, the others
+// |d|^2, against a brute force written from the normals; with every metric I it is the
+// isotropic kernel. The paper's sum (self terms too) and the per-point mean, on the CPU and on
+// the device grid.
+TEST(Cost, PlaneKernelMatchesBruteForce) {
+  const double r = 0.1, sigma = 0.03;
+  WorldCloud cloud = random_cloud(600, false, 9);
+  for (auto& p : cloud.p_G) p = 0.6 * p;
+  std::mt19937 rng(3);
+  std::normal_distribution<double> g(0, 1);
+  std::vector<Eigen::Vector3d> normal(cloud.size(), Eigen::Vector3d::Zero());
+  for (std::size_t i = 0; i < cloud.size(); ++i) {
+    if (i % 3 == 0) continue;  // a third keep the isotropic kernel
+    normal[i] = Eigen::Vector3d(g(rng), g(rng), g(rng)).normalized();
+  }
+  const double peak = std::pow(2 * kPi * 2 * sigma * sigma, -1.5);
+  const auto across = [&](std::size_t i, const Eigen::Vector3d& d) {
+    return normal[i].isZero(0) ? d.squaredNorm() : std::pow(normal[i].dot(d), 2);
+  };
+  for (const bool per_point : {false, true}) {
+    double pair_sum = 0, used = 0;
+    std::vector<double> sum(cloud.size(), 0), weight(cloud.size(), 0);
+    for (std::size_t i = 0; i < cloud.size(); ++i) {
+      for (std::size_t j = i + 1; j < cloud.size(); ++j) {
+        const Eigen::Vector3d d = cloud.p_G[i] - cloud.p_G[j];
+        if (d.norm() > r) continue;
+        if (per_point && std::abs(static_cast<long>(cloud.scan[i]) - cloud.scan[j]) < 3) continue;
+        const double w = per_point ? std::pow(1 - d.squaredNorm() / (r * r), 2) : 1;
+        const double term =
+            w * peak * std::exp(-(across(i, d) + across(j, d)) / (8 * sigma * sigma));
+        pair_sum += term;
+        sum[i] += term;
+        sum[j] += term;
+        weight[i] += w;
+        weight[j] += w;
+      }
+    }
+    if (per_point) {
+      pair_sum = 0;
+      for (std::size_t i = 0; i < cloud.size(); ++i) {
+        if (weight[i] == 0) continue;
+        pair_sum += sum[i] / (weight[i] + 1);
+        used += weight[i] / (weight[i] + 1);
+      }
+    }
+    WorldCloud metric = cloud;
+    WorldCloud identity = cloud;
+    for (std::size_t i = 0; i < cloud.size(); ++i) {
+      metric.cov[i] =
+          to_sym(normal[i].isZero(0) ? Eigen::Matrix3d::Identity()
+                                     : Eigen::Matrix3d(normal[i] * normal[i].transpose()));
+      identity.cov[i] = to_sym(Eigen::Matrix3d::Identity());
+    }
+    metric.zero_covariance = identity.zero_covariance = false;
+    KernelParams params{r, sigma, per_point ? 3u : 0u, per_point, per_point};
+    params.partner_floor = 1;
+    params.metric = true;
+    PairList pairs;
+    radius_pairs(cloud.p_G, r, &pairs);
+    auto opencl = make_opencl_backend();
+    const KernelSums cpu = make_cpu_backend()->sum(metric, pairs, params);
+    const KernelSums grid = opencl->grid_sum(metric, params);
+    for (const KernelSums& got : {cpu, grid}) {
+      SCOPED_TRACE(testing::Message() << "per point " << per_point);
+      EXPECT_NEAR(got.pair_sum, pair_sum, 1e-11 * pair_sum);
+      if (per_point) {
+        EXPECT_NEAR(got.weight_sum, used, 1e-11 * used);
+      } else {
+        EXPECT_NEAR(got.self_sum, peak * static_cast<double>(cloud.size()), 1e-9 * peak);
+      }
+    }
+    // Every metric I: the isotropic kernel's bits on the device, its value on the CPU.
+    KernelParams iso = params;
+    iso.metric = false;
+    const KernelSums want = opencl->grid_sum(cloud, iso);
+    const KernelSums got = opencl->grid_sum(identity, params);
+    EXPECT_EQ(got.pair_sum, want.pair_sum);
+    EXPECT_EQ(got.pairs, want.pairs);
+    const KernelSums cpu_identity = make_cpu_backend()->sum(identity, pairs, params);
+    EXPECT_NEAR(cpu_identity.pair_sum, want.pair_sum, 1e-11 * want.pair_sum);
+    EXPECT_THROW(opencl->sum(metric, pairs, params), Error);  // the pair list has no metric path
+  }
+}
+
 TEST_P(Backends, SinglePointKnownAnswer) {
   WorldCloud cloud;
   cloud.p_G = {{1, 2, 3}};

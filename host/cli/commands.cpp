@@ -165,6 +165,9 @@ struct CostFlags {
                     "evaluation; it takes the room's kernel bias out and hurts Plane City "
                     "(docs/cost.md)")
         ->capture_default_str();
+    cmd->add_flag("--plane-kernel", options.plane_kernel,
+                  "Research: points on a plane count only the distance across it (calibrate: "
+                  "in the last stage), the normal as for --plane-smear (docs/cost.md)");
     cmd->add_option("--plane-max-tilt-deg", plane_max_tilt_deg,
                     "Research: --plane-smear only where the normal is within this many degrees "
                     "of vertical (floors and ceilings)")

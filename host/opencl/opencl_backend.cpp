@@ -546,7 +546,7 @@ class OpenClBackend final : public CostBackend {
                  static_cast<cl_uint>(grid_.stride), grid_.lo.y(), grid_.lo.z(), grid_.h,
                  0.5 * grid_.built_skin, static_cast<cl_int>(grid_.reach),
                  params.radius * params.radius, 2 * params.sigma * params.sigma,
-                 static_cast<cl_uint>(params.min_scan_gap), static_cast<cl_int>(grid_.isotropic),
+                 static_cast<cl_uint>(params.min_scan_gap), kernel_form(params),
                  static_cast<cl_int>(params.taper), groups_, n_groups, outputs...);
       };
       if (params.per_point) {
@@ -580,6 +580,8 @@ class OpenClBackend final : public CostBackend {
     }
     cloud.check_consistent();
     if (params.per_point) require_atomics();
+    if (params.metric)
+      throw Error("OpenCL: the plane kernel needs the device grid (--neighbours grid)");
     KernelSums sums;
     if (cloud.size() == 0) return sums;
     try {
@@ -755,6 +757,12 @@ class OpenClBackend final : public CostBackend {
             CL_MEM_WRITE_ONLY);
     reserve(&partial_counts_, &partial_counts_capacity_, 2 * groups * sizeof(cl_uint),
             CL_MEM_WRITE_ONLY);
+  }
+
+  // FORM_* of rqe_grid.cl.
+  cl_int kernel_form(const KernelParams& params) const {
+    if (params.metric) return 2;
+    return grid_.isotropic ? 1 : 0;
   }
 
   // N(0; 2 sigma^2 I): the kernels' unit.

@@ -52,10 +52,18 @@ struct CostOptions {
   // evaluation, held in the world), so that the kernel measures distance across the surface
   // more than along it (m).
   double plane_smear = 0;
-  // Research: calibrate_coarse_to_fine smears in its coarse stages too, not only in the last.
+  // Research: the plane kernel. A point on a plane (normal n as for plane_smear) counts only the
+  // distance across it, d^T n n^T d in place of |d|^2 (KernelParams::metric), with no change of
+  // normalisation: the smear's det S makes a smeared pair ~100x smaller than an unsmeared one,
+  // so with plane_flatness the unsmeared points outweighed the rest. Other points keep |d|^2.
+  // Not with pose or range covariances, nor with plane_smear.
+  bool plane_kernel = false;
+  // Research: calibrate_coarse_to_fine smears (or uses the plane kernel) in its coarse stages
+  // too, not only in the last.
   bool plane_smear_coarse = false;
-  // Research: smear only points whose partners lie on a plane: the least principal variance at
-  // most this fraction of the middle one (posts and corners keep the isotropic kernel).
+  // Research: smear (or plane kernel) only points whose partners lie on a plane: the least
+  // principal variance at most this fraction of the middle one (posts and corners keep the
+  // isotropic kernel).
   double plane_flatness = 1;
   // Research: smear only points whose normal is within this angle of the world's vertical (rad;
   // floors and ceilings), pi / 2: any.
@@ -111,7 +119,8 @@ class CostFunction {
 
  private:
   KernelSums list_sum();  // over the FLANN pair list, with the skin
-  void estimate_smear();  // options_.plane_smear: smear_ from the cloud as it is
+  // plane_smear or plane_kernel: each point's plane normal from the cloud as it is (zero: none).
+  void estimate_planes();
   KernelParams kernel_params() const;
 
   const LidarLog& log_;
@@ -126,8 +135,8 @@ class CostFunction {
   PairList candidates_;
   SkinAnchor candidates_at_;  // where the points were at the last search
   std::size_t neighbour_searches_ = 0;
-  std::vector<SymMat3> smear_;  // options_.plane_smear: each point's in-plane covariance
-  std::uint32_t smear_first_scan_ = 0;  // the scan of the first point smear_ was found for
+  std::vector<Eigen::Vector3d> plane_normal_;  // each point's plane normal, or zero
+  std::uint32_t planes_first_scan_ = 0;        // the scan of the first point they were found for
 };
 
 }  // namespace rqecal
