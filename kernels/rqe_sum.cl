@@ -140,18 +140,31 @@ inline REAL taper_weight(const REAL d2, const REAL inv_r2) {
   return u * u;
 }
 
-// Pair (i, j) of a list (points p and covariances cov as 3 and 6 per point): whether it counts
-// (within r, scans min_gap apart), and then its exact weighted Gaussian *g and weight *w.
+// exp(-d^T (A + B) d / (2 s2)): the Gaussian of points' metrics A and B (KernelParams::metric),
+// in peak units.
+inline REAL metric_gaussian(REAL dx, REAL dy, REAL dz, __global const REAL* A,
+                            __global const REAL* B, REAL s2) {
+  const REAL xx = A[0] + B[0], xy = A[1] + B[1], xz = A[2] + B[2];
+  const REAL yy = A[3] + B[3], yz = A[4] + B[4], zz = A[5] + B[5];
+  const REAL quad =
+      dx * (xx * dx + 2.0 * (xy * dy + xz * dz)) + dy * (yy * dy + 2.0 * yz * dz) + dz * zz * dz;
+  return exp_nonpositive(quad * (-0.25 / s2));
+}
+
+// Pair (i, j) of a list (points p and covariances cov, or with `metric` metrics, as 3 and 6 per
+// point): whether it counts (within r, scans min_gap apart), and then its exact weighted
+// Gaussian *g and weight *w.
 inline int listed_pair(__global const REAL* p, __global const REAL* cov, __global const uint* scan,
-                       const uint i, const uint j, const REAL r2, const REAL s2,
-                       const uint min_gap, const int taper, ulong* g, ulong* w) {
+                       const uint i, const uint j, const REAL r2, const REAL s2, const uint min_gap,
+                       const int taper, const int metric, ulong* g, ulong* w) {
   const REAL dx = p[3 * i] - p[3 * j];
   const REAL dy = p[3 * i + 1] - p[3 * j + 1];
   const REAL dz = p[3 * i + 2] - p[3 * j + 2];
   const REAL d2 = dx * dx + dy * dy + dz * dz;
   if (!(d2 <= r2 && scan_gap(scan[i], scan[j]) >= min_gap)) return 0;
   const REAL weight = taper ? taper_weight(d2, 1 / r2) : 1;
-  *g = to_fixed(weight * gaussian(dx, dy, dz, cov + 6 * i, cov + 6 * j, s2));
+  *g = to_fixed(weight * (metric ? metric_gaussian(dx, dy, dz, cov + 6 * i, cov + 6 * j, s2)
+                                 : gaussian(dx, dy, dz, cov + 6 * i, cov + 6 * j, s2)));
   *w = to_fixed(weight);
   return 1;
 }
@@ -159,8 +172,8 @@ inline int listed_pair(__global const REAL* p, __global const REAL* cov, __globa
 __kernel __attribute__((reqd_work_group_size(WG, 1, 1))) void pair_sum(
     __global const REAL* p, __global const REAL* cov, __global const uint* scan,
     __global const uint* first, __global const uint* second, const uint n_pairs, const REAL r2,
-    const REAL s2, const uint min_gap, const int taper, __global ulong* partial_fixed,
-    __global uint* partial_counts) {
+    const REAL s2, const uint min_gap, const int taper, const int metric,
+    __global ulong* partial_fixed, __global uint* partial_counts) {
   __local ulong halves[4 * WG];
   __local uint counts[2 * WG];
   const uint base = get_group_id(0) * (WG * ITEMS) + get_local_id(0);
@@ -170,7 +183,7 @@ __kernel __attribute__((reqd_work_group_size(WG, 1, 1))) void pair_sum(
     const uint n = base + k * WG;
     if (n < n_pairs) {
       ulong g, w;
-      if (listed_pair(p, cov, scan, first[n], second[n], r2, s2, min_gap, taper, &g, &w)) {
+      if (listed_pair(p, cov, scan, first[n], second[n], r2, s2, min_gap, taper, metric, &g, &w)) {
         sum += g;
         weight += w;
         ++count;
@@ -210,15 +223,15 @@ __kernel __attribute__((reqd_work_group_size(WG, 1, 1))) void self_sum(
 __kernel __attribute__((reqd_work_group_size(WG, 1, 1))) void pair_point_sums(
     __global const REAL* p, __global const REAL* cov, __global const uint* scan,
     __global const uint* first, __global const uint* second, const uint n_pairs, const REAL r2,
-    const REAL s2, const uint min_gap, const int taper, __global ulong* point_sums,
-    __global uint* point_counts) {
+    const REAL s2, const uint min_gap, const int taper, const int metric,
+    __global ulong* point_sums, __global uint* point_counts) {
   const uint base = get_group_id(0) * (WG * ITEMS) + get_local_id(0);
   for (uint k = 0; k < ITEMS; ++k) {
     const uint n = base + k * WG;
     if (n < n_pairs) {
       const uint i = first[n], j = second[n];
       ulong g, fw;
-      if (listed_pair(p, cov, scan, i, j, r2, s2, min_gap, taper, &g, &fw)) {
+      if (listed_pair(p, cov, scan, i, j, r2, s2, min_gap, taper, metric, &g, &fw)) {
         const ulong w = taper ? fw : 1;
         atom_add(&point_sums[2 * i], g);
         atom_add(&point_sums[2 * i + 1], w);

@@ -265,7 +265,7 @@ TEST(Cost, PartnerFloorMakesThePointMeanContinuous) {
 // The plane kernel (KernelParams::metric): points with a normal n count (n . d)^2, the others
 // |d|^2, against a brute force written from the normals; with every metric I it is the
 // isotropic kernel. The paper's sum (self terms too) and the per-point mean, on the CPU and on
-// the device grid.
+// the device grid and over the device's pair list.
 TEST(Cost, PlaneKernelMatchesBruteForce) {
   const double r = 0.1, sigma = 0.03;
   WorldCloud cloud = random_cloud(600, false, 9);
@@ -324,7 +324,8 @@ TEST(Cost, PlaneKernelMatchesBruteForce) {
     auto opencl = make_opencl_backend();
     const KernelSums cpu = make_cpu_backend()->sum(metric, pairs, params);
     const KernelSums grid = opencl->grid_sum(metric, params);
-    for (const KernelSums& got : {cpu, grid}) {
+    const KernelSums list = opencl->sum(metric, pairs, params);
+    for (const KernelSums& got : {cpu, grid, list}) {
       SCOPED_TRACE(testing::Message() << "per point " << per_point);
       EXPECT_NEAR(got.pair_sum, pair_sum, 1e-11 * pair_sum);
       if (per_point) {
@@ -342,7 +343,6 @@ TEST(Cost, PlaneKernelMatchesBruteForce) {
     EXPECT_EQ(got.pairs, want.pairs);
     const KernelSums cpu_identity = make_cpu_backend()->sum(identity, pairs, params);
     EXPECT_NEAR(cpu_identity.pair_sum, want.pair_sum, 1e-11 * want.pair_sum);
-    EXPECT_THROW(opencl->sum(metric, pairs, params), Error);  // the pair list has no metric path
   }
 }
 

@@ -580,8 +580,6 @@ class OpenClBackend final : public CostBackend {
     }
     cloud.check_consistent();
     if (params.per_point) require_atomics();
-    if (params.metric)
-      throw Error("OpenCL: the plane kernel needs the device grid (--neighbours grid)");
     KernelSums sums;
     if (cloud.size() == 0) return sums;
     try {
@@ -595,11 +593,16 @@ class OpenClBackend final : public CostBackend {
         ensure_partials(groups);
         set_args(pair_kernel_, points_, covariances_, scans_, first_, second_, n_pairs,
                  params.radius * params.radius, s2, static_cast<cl_uint>(params.min_scan_gap),
-                 static_cast<cl_int>(params.taper), partial_fixed_, partial_counts_);
+                 static_cast<cl_int>(params.taper), static_cast<cl_int>(params.metric),
+                 partial_fixed_, partial_counts_);
         run(pair_kernel_, groups);
         sums = pair_sums(read_partials(partial_fixed_, partial_counts_, groups), peak);
       }
       if (params.min_scan_gap > 0) return sums;  // no self terms
+      if (params.metric) {                       // every self term is the peak
+        sums.self_sum = peak * static_cast<double>(n_points);
+        return sums;
+      }
       const std::size_t groups = group_count(n_points);
       ensure_partials(groups);
       set_args(self_kernel_, covariances_, n_points, s2, partial_fixed_, partial_counts_);
@@ -673,7 +676,7 @@ class OpenClBackend final : public CostBackend {
       set_args(pair_point_kernel_, points_, covariances_, scans_, first_, second_, n_pairs,
                params.radius * params.radius, 2 * params.sigma * params.sigma,
                static_cast<cl_uint>(params.min_scan_gap), static_cast<cl_int>(params.taper),
-               point_sums_, point_counts_);
+               static_cast<cl_int>(params.metric), point_sums_, point_counts_);
       run(pair_point_kernel_, group_count(n_pairs));
     }
     return point_means(cloud.size(), params, false);

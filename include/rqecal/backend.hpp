@@ -31,7 +31,7 @@ struct KernelParams {
   // Research (the plane kernel): the points' cov holds a metric M each, not a covariance, and a
   // pair's term is exp(-d^T (M_i + M_j) d / (8 sigma^2)) in units of the isotropic peak. M = I
   // for every point gives the isotropic kernel; M = n n^T measures only the distance across the
-  // plane of normal n. The CPU backend and the device grid only.
+  // plane of normal n.
   bool metric = false;
 };
 
