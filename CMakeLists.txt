@@ -46,6 +46,7 @@ add_library(rqecal
   host/neighbours.cpp
   host/cpu_backend.cpp
   host/cost.cpp
+  host/planes.cpp
   host/calibrate.cpp
   host/pose_correction.cpp
   host/sweep.cpp

@@ -5,6 +5,7 @@
 #include <cmath>
 
 #include "rqecal/error.hpp"
+#include "rqecal/planes.hpp"
 
 namespace rqecal {
 
@@ -145,38 +146,10 @@ KernelParams CostFunction::kernel_params() const {
 }
 
 void CostFunction::estimate_planes() {
-  const std::size_t n = cloud_.size();
-  PairList pairs;
-  radius_pairs(cloud_.p_G, radius_, &pairs);
-  std::vector<Eigen::Vector3d> sum(n, Eigen::Vector3d::Zero());
-  std::vector<Eigen::Matrix3d> outer(n, Eigen::Matrix3d::Zero());
-  std::vector<int> count(n, 0);
-  // Each point's partners relative to it: j is at +d from i, and i at -d from j.
-  for (std::size_t e = 0; e < pairs.size(); ++e) {
-    const std::uint32_t i = pairs.first[e], j = pairs.second[e];
-    const Eigen::Vector3d d = cloud_.p_G[j] - cloud_.p_G[i];
-    const Eigen::Matrix3d dd = d * d.transpose();
-    sum[i] += d;
-    sum[j] -= d;
-    outer[i] += dd;
-    outer[j] += dd;
-    ++count[i];
-    ++count[j];
-  }
-  plane_normal_.assign(n, Eigen::Vector3d::Zero());
-  for (std::size_t i = 0; i < n; ++i) {
-    if (count[i] < 5) continue;  // too few partners for a plane
-    const Eigen::Vector3d mean = sum[i] / count[i];
-    const Eigen::Matrix3d C = outer[i] / count[i] - mean * mean.transpose();
-    Eigen::SelfAdjointEigenSolver<Eigen::Matrix3d> solver;
-    solver.computeDirect(C);
-    // Partners along a line (one scan's) leave the plane's normal undefined.
-    if (solver.eigenvalues()(1) < 0.01 * solver.eigenvalues()(2)) continue;
-    if (solver.eigenvalues()(0) > options_.plane_flatness * solver.eigenvalues()(1)) continue;
-    const Eigen::Vector3d normal = solver.eigenvectors().col(0);
-    if (std::abs(normal.z()) < std::cos(options_.plane_max_tilt)) continue;
-    plane_normal_[i] = normal;
-  }
+  PlaneOptions planes;
+  planes.flatness = options_.plane_flatness;
+  planes.max_tilt = options_.plane_max_tilt;
+  plane_normal_ = plane_normals(cloud_.p_G, radius_, planes);
 }
 
 CostEvaluation CostFunction::evaluate(const Calibration& calib) {

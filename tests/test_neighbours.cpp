@@ -1,9 +1,11 @@
-// The FLANN radius pair list against brute force.
+// The FLANN radius pair list and the grid's plane normals against brute force.
 #include <gtest/gtest.h>
 
+#include <Eigen/Eigenvalues>
 #include <random>
 
 #include "rqecal/neighbours.hpp"
+#include "rqecal/planes.hpp"
 
 using namespace rqecal;
 
@@ -71,4 +73,77 @@ TEST(Neighbours, EmptyAndSinglePoint) {
   EXPECT_EQ(pairs.size(), 0u);
   radius_pairs({{1, 2, 3}}, 1.0, &pairs);
   EXPECT_EQ(pairs.size(), 0u);
+}
+
+// Points on two tilted planes (with noise), a line and a few strays: the grid's normals against
+// each point's principal axes over every other point within the radius.
+TEST(Planes, NormalsMatchBruteForce) {
+  std::mt19937 rng(5);
+  std::uniform_real_distribution<double> u(-1, 1);
+  std::normal_distribution<double> noise(0, 0.002);
+  const Eigen::Vector3d n1 = Eigen::Vector3d(0.2, -0.1, 1).normalized();
+  const Eigen::Vector3d n2 = Eigen::Vector3d(1, 0.3, 0.1).normalized();
+  std::vector<Eigen::Vector3d> p;
+  for (int i = 0; i < 1500; ++i) {
+    const Eigen::Vector3d a(u(rng), u(rng), u(rng));
+    p.push_back(a - n1 * n1.dot(a) + noise(rng) * n1);
+    p.push_back(a - n2 * n2.dot(a) + noise(rng) * n2 + Eigen::Vector3d(3, 0, 0));
+  }
+  for (int i = 0; i < 200; ++i) p.emplace_back(-3 + 0.01 * i, 2, 2);  // a line: no normal
+  for (int i = 0; i < 20; ++i) p.emplace_back(10 + u(rng), 10 + u(rng), 10 + u(rng));  // strays
+  const double r = 0.25;
+  PlaneOptions options;
+  options.flatness = 0.1;
+  const std::vector<Eigen::Vector3d> got = plane_normals(p, r, options);
+  ASSERT_EQ(got.size(), p.size());
+  std::size_t with_normal = 0;
+  for (std::size_t i = 0; i < p.size(); ++i) {
+    std::vector<Eigen::Vector3d> d;
+    for (std::size_t j = 0; j < p.size(); ++j) {
+      if (j != i && (p[j] - p[i]).norm() <= r) d.push_back(p[j] - p[i]);
+    }
+    Eigen::Vector3d want = Eigen::Vector3d::Zero();
+    if (d.size() >= 5) {
+      Eigen::Vector3d mean = Eigen::Vector3d::Zero();
+      for (const auto& v : d) mean += v / static_cast<double>(d.size());
+      Eigen::Matrix3d C = Eigen::Matrix3d::Zero();
+      for (const auto& v : d)
+        C += (v - mean) * (v - mean).transpose() / static_cast<double>(d.size());
+      Eigen::SelfAdjointEigenSolver<Eigen::Matrix3d> solver(C);
+      const Eigen::Vector3d l = solver.eigenvalues();
+      if (l(1) >= 0.01 * l(2) && l(0) <= 0.1 * l(1)) want = solver.eigenvectors().col(0);
+    }
+    SCOPED_TRACE(testing::Message() << "point " << i);
+    ASSERT_EQ(got[i].isZero(0), want.isZero(0));
+    if (want.isZero(0)) continue;
+    ++with_normal;
+    EXPECT_GT(std::abs(got[i].dot(want)), 1 - 1e-9);
+    EXPECT_NEAR(got[i].norm(), 1, 1e-12);
+  }
+  EXPECT_GT(with_normal, 2800u);  // the planes' points, less a few at their edges
+  for (std::size_t i = 0; i < 1500; ++i) {
+    EXPECT_GT(std::abs(got[2 * i].dot(n1)), 0.99);
+    EXPECT_GT(std::abs(got[2 * i + 1].dot(n2)), 0.99);
+  }
+  PlaneOptions floors;
+  floors.max_tilt = deg2rad(30);  // n1 is 13 deg from vertical, n2 84 deg
+  const std::vector<Eigen::Vector3d> level = plane_normals(p, r, floors);
+  EXPECT_FALSE(level[0].isZero(0));
+  EXPECT_TRUE(level[1].isZero(0));
+}
+
+// A crowded plane, where each block is sampled (every m-th candidate): normals within 1 degree
+// of the plane's, at every point.
+TEST(Planes, CrowdedBlocksAreSampled) {
+  std::mt19937 rng(6);
+  std::uniform_real_distribution<double> u(-1, 1);
+  std::normal_distribution<double> noise(0, 0.002);
+  const Eigen::Vector3d n = Eigen::Vector3d(0.3, 1, -0.2).normalized();
+  std::vector<Eigen::Vector3d> p;
+  for (int i = 0; i < 20000; ++i) {  // ~1,600 points in a block of 0.75 m
+    const Eigen::Vector3d a(u(rng), u(rng), u(rng));
+    p.push_back(a - n * n.dot(a) + noise(rng) * n);
+  }
+  const std::vector<Eigen::Vector3d> got = plane_normals(p, 0.25);
+  for (const Eigen::Vector3d& g : got) ASSERT_GT(std::abs(g.dot(n)), std::cos(deg2rad(1)));
 }

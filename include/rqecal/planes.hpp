@@ -1,0 +1,27 @@
+#pragma once
+// Each point's surface normal from its neighbours within a radius: the least principal axis of
+// their offsets, for the plane kernel and the plane smear (CostOptions).
+#include <Eigen/Core>
+#include <vector>
+
+#include "rqecal/geometry.hpp"
+
+namespace rqecal {
+
+struct PlaneOptions {
+  // A normal only where the least principal variance is at most this fraction of the middle one
+  // (1: wherever the neighbours do not lie on a line).
+  double flatness = 1;
+  // A normal only where it is within this angle of the world's vertical (rad; pi / 2: any).
+  double max_tilt = kPi / 2;
+};
+
+// The unit normal of each point's neighbours within `radius` (itself excluded), or zero where
+// they are fewer than 5, lie on a line (one scan's), or fail `options`. A uniform grid of cells
+// of `radius`, no pair list, so memory stays linear in the points; where a cell's block holds
+// more than 256 points, every m-th of them is a candidate (~256). Deterministic, the same bits
+// on one thread or two.
+std::vector<Eigen::Vector3d> plane_normals(const std::vector<Eigen::Vector3d>& points,
+                                           double radius, const PlaneOptions& options = {});
+
+}  // namespace rqecal
