@@ -32,6 +32,7 @@ enum class Setup {
   kCalibrate,   // rqecal calibrate's default: per-point mean, taper, scan gap 20, r = 3 sqrt2 sigma
   kSparse,      // the paper's sum with r = 5 cm: ~40 pairs per point, as on a faster platform
   kCalibrateCovariance,  // kCalibrate with kCovariance's pose covariances
+  kCalibratePlane,       // kCalibrate with the plane kernel (normals found once, then held)
 };
 
 CostOptions options_for(Setup setup) {
@@ -42,7 +43,9 @@ CostOptions options_for(Setup setup) {
     options.pose_sigma_pos = 0.01;
     options.pose_sigma_rot = 0.2 * kPi / 180;
   }
-  if (setup == Setup::kCalibrate || setup == Setup::kCalibrateCovariance) {
+  if (setup == Setup::kCalibrate || setup == Setup::kCalibrateCovariance ||
+      setup == Setup::kCalibratePlane) {
+    options.plane_kernel = setup == Setup::kCalibratePlane;
     options.kind = CostKind::kPointMean;
     options.taper = true;
     options.min_scan_gap = 20;
@@ -93,6 +96,9 @@ void BM_Evaluate_OpenClGrid_Calibrate(benchmark::State& s) {
 }
 void BM_Evaluate_OpenClGrid_CalibrateCovariance(benchmark::State& s) {
   run(s, "opencl", true, 0, Setup::kCalibrateCovariance);
+}
+void BM_Evaluate_OpenClGrid_CalibratePlane(benchmark::State& s) {
+  run(s, "opencl", true, 0, Setup::kCalibratePlane);
 }
 void BM_Evaluate_OpenClGrid_Sparse(benchmark::State& s) {
   run(s, "opencl", true, 0, Setup::kSparse);
@@ -168,6 +174,11 @@ BENCHMARK(BM_Evaluate_OpenClGrid_Calibrate)
     ->Unit(benchmark::kMillisecond)
     ->UseRealTime();
 BENCHMARK(BM_Evaluate_OpenClGrid_CalibrateCovariance)
+    ->Arg(2)
+    ->Arg(10)
+    ->Unit(benchmark::kMillisecond)
+    ->UseRealTime();
+BENCHMARK(BM_Evaluate_OpenClGrid_CalibratePlane)
     ->Arg(2)
     ->Arg(10)
     ->Unit(benchmark::kMillisecond)

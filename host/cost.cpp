@@ -170,7 +170,7 @@ CostEvaluation CostFunction::evaluate(const Calibration& calib) {
       const Eigen::Vector3d& n = plane_normal_[i];
       const bool flat = !n.isZero(0);
       if (options_.plane_kernel) {  // the metric, not a covariance (KernelParams::metric)
-        cloud_.cov[i] = to_sym(flat ? Eigen::Matrix3d(n * n.transpose()) : I);
+        cloud_.cov[i] = flat ? SymMat3{n.x(), n.y(), n.z(), 0, 0, 0} : SymMat3{0, 0, 0, 1, 0, 0};
       } else if (flat) {
         const SymMat3 smear = to_sym(s2 * (I - n * n.transpose()));
         for (int k = 0; k < 6; ++k) cloud_.cov[i][k] += smear[k];

@@ -22,10 +22,13 @@ double gaussian(const Eigen::Vector3d& d, const SymMat3& A, const SymMat3& B, do
   return std::exp(-0.5 * quad / det) / std::sqrt(kTwoPiCubed * det);
 }
 
-// KernelParams::metric: exp(-d^T (A + B) d / (2 s2)) N(0; s2 I), A and B the points' metrics.
+// KernelParams::metric: exp(-d^T (A + B) d / (2 s2)) N(0; s2 I), A and B the points' metrics
+// n n^T + w I, held as (n_x, n_y, n_z, w).
 double metric_gaussian(const Eigen::Vector3d& d, const SymMat3& A, const SymMat3& B, double s2) {
-  const Eigen::Matrix3d M = from_sym(A) + from_sym(B);
-  return std::exp(-0.5 * d.dot(M * d) / (2 * s2)) / std::sqrt(kTwoPiCubed * s2 * s2 * s2);
+  const double across_a = Eigen::Vector3d(A[0], A[1], A[2]).dot(d);
+  const double across_b = Eigen::Vector3d(B[0], B[1], B[2]).dot(d);
+  const double quad = across_a * across_a + across_b * across_b + (A[3] + B[3]) * d.squaredNorm();
+  return std::exp(-0.25 * quad / s2) / std::sqrt(kTwoPiCubed * s2 * s2 * s2);
 }
 
 std::uint32_t scan_gap(const WorldCloud& cloud, std::uint32_t i, std::uint32_t j) {

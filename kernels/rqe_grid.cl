@@ -36,7 +36,8 @@ __constant int kLanes[16] = {0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 1
 // host pads every block by VW entries so that a vector load past the last point stays inside the
 // buffer (those lanes are masked).
 // The pair kernel's form (Points.form): from the points' covariances; isotropic (no cov buffer
-// read); or from their metrics (KernelParams::metric: exp(-d^T (M_i + M_j) d / (2 s2))).
+// read); or from their metrics (KernelParams::metric: M = n n^T + w I held as (n, w), the term
+// exp(-d^T (M_i + M_j) d / (2 s2))).
 #define FORM_COVARIANCE 0
 #define FORM_ISOTROPIC 1
 #define FORM_METRIC 2
@@ -199,12 +200,10 @@ inline void visit_group(const Points* pts, const Grid* g, const uint first, cons
       REALV gv;
       if (pts->form == FORM_ISOTROPIC) {
         gv = exp_nonpositive_v(d2 * minus_half_inv_s2);
-      } else if (pts->form == FORM_METRIC) {
-        const REALV mxx = ci[0] + c[j], mxy = ci[1] + c[n + j], mxz = ci[2] + c[2 * n + j];
-        const REALV myy = ci[3] + c[3 * n + j], myz = ci[4] + c[4 * n + j],
-                    mzz = ci[5] + c[5 * n + j];
-        const REALV quad = dx * (mxx * dx + 2.0 * (mxy * dy + mxz * dz)) +
-                           dy * (myy * dy + 2.0 * myz * dz) + dz * mzz * dz;
+      } else if (pts->form == FORM_METRIC) {  // M = n n^T + w I: (n_x, n_y, n_z, w)
+        const REALV across_i = ci[0] * dx + ci[1] * dy + ci[2] * dz;
+        const REALV across_j = c[j] * dx + c[n + j] * dy + c[2 * n + j] * dz;
+        const REALV quad = across_i * across_i + across_j * across_j + (ci[3] + c[3 * n + j]) * d2;
         gv = exp_nonpositive_v(quad * (0.5 * minus_half_inv_s2));
       } else {
         const REAL s2 = pts->s2;

@@ -140,14 +140,14 @@ inline REAL taper_weight(const REAL d2, const REAL inv_r2) {
   return u * u;
 }
 
-// exp(-d^T (A + B) d / (2 s2)): the Gaussian of points' metrics A and B (KernelParams::metric),
-// in peak units.
+// exp(-d^T (A + B) d / (2 s2)) in peak units: the Gaussian of points' metrics A and B
+// (KernelParams::metric: n n^T + w I held as n_x, n_y, n_z, w).
 inline REAL metric_gaussian(REAL dx, REAL dy, REAL dz, __global const REAL* A,
                             __global const REAL* B, REAL s2) {
-  const REAL xx = A[0] + B[0], xy = A[1] + B[1], xz = A[2] + B[2];
-  const REAL yy = A[3] + B[3], yz = A[4] + B[4], zz = A[5] + B[5];
+  const REAL across_a = A[0] * dx + A[1] * dy + A[2] * dz;
+  const REAL across_b = B[0] * dx + B[1] * dy + B[2] * dz;
   const REAL quad =
-      dx * (xx * dx + 2.0 * (xy * dy + xz * dz)) + dy * (yy * dy + 2.0 * yz * dz) + dz * zz * dz;
+      across_a * across_a + across_b * across_b + (A[3] + B[3]) * (dx * dx + dy * dy + dz * dz);
   return exp_nonpositive(quad * (-0.25 / s2));
 }
 

@@ -310,10 +310,10 @@ TEST(Cost, PlaneKernelMatchesBruteForce) {
     WorldCloud metric = cloud;
     WorldCloud identity = cloud;
     for (std::size_t i = 0; i < cloud.size(); ++i) {
+      const Eigen::Vector3d& n = normal[i];  // the metric n n^T + w I as (n, w)
       metric.cov[i] =
-          to_sym(normal[i].isZero(0) ? Eigen::Matrix3d::Identity()
-                                     : Eigen::Matrix3d(normal[i] * normal[i].transpose()));
-      identity.cov[i] = to_sym(Eigen::Matrix3d::Identity());
+          n.isZero(0) ? SymMat3{0, 0, 0, 1, 0, 0} : SymMat3{n.x(), n.y(), n.z(), 0, 0, 0};
+      identity.cov[i] = {0, 0, 0, 1, 0, 0};
     }
     metric.zero_covariance = identity.zero_covariance = false;
     KernelParams params{r, sigma, per_point ? 3u : 0u, per_point, per_point};

@@ -28,10 +28,10 @@ struct KernelParams {
   // m. A device grid built with cells of radius + skin finds every pair within the radius until
   // some point has moved more than skin / 2, so it is kept until then (0: rebuilt every time).
   double skin = 0;
-  // Research (the plane kernel): the points' cov holds a metric M each, not a covariance, and a
-  // pair's term is exp(-d^T (M_i + M_j) d / (8 sigma^2)) in units of the isotropic peak. M = I
-  // for every point gives the isotropic kernel; M = n n^T measures only the distance across the
-  // plane of normal n.
+  // The plane kernel: the points' cov holds a metric M = n n^T + w I each, not a covariance, as
+  // (n_x, n_y, n_z, w, 0, 0), and a pair's term is exp(-d^T (M_i + M_j) d / (8 sigma^2)) in units
+  // of the isotropic peak. M = I (n = 0, w = 1) for every point gives the isotropic kernel;
+  // n a unit normal and w = 0 measures only the distance across the plane.
   bool metric = false;
 };
 
