@@ -56,7 +56,7 @@ int main(int argc, char** argv) {
   double duration = 20, beam_deg = 0.25, smooth = 0.2;
   double noise_pos = 0.05, noise_rot_deg = 1, smooth_ranges_deg = 4;
   bool fix_scale = false;
-  std::string cutoff = "taper", schedule = "auto";
+  std::string cutoff = "taper", schedule = "auto", kernel = "auto";
   double sigma = 0.05, radius = 0;
   std::string max_errors;
   std::size_t thin = 1;
@@ -99,8 +99,10 @@ int main(int argc, char** argv) {
                  "Research: the in-plane std deviation added along each point's surface in the "
                  "last stage, m")
       ->capture_default_str();
-  app.add_flag("--plane-kernel", cost_flags.plane_kernel,
-               "Research: in the last stage, points on a plane count only the distance across it");
+  app.add_option("--kernel", kernel,
+                 "auto (plane for the point-mean cost, as rqecal calibrate), isotropic or plane")
+      ->check(CLI::IsMember({"auto", "isotropic", "plane"}))
+      ->capture_default_str();
   app.add_flag("--plane-smear-coarse", cost_flags.plane_smear_coarse,
                "Research: smear (or the plane kernel) in the coarse stages too");
   app.add_option("--plane-flatness", cost_flags.plane_flatness,
@@ -288,6 +290,7 @@ int main(int argc, char** argv) {
       cost_options.kind = cost_kind_from_name(cost);
       cost_options.taper = cutoff == "taper";
       cost_options.min_scan_gap = min_scan_gap;
+      set_kernel_from_name(kernel, &cost_options);
       CalibrateOptions options;
       options.initial = log.initial;
       if (fix_scale) options.initial.scale = log.truth.scale;
@@ -404,16 +407,20 @@ int main(int argc, char** argv) {
              ", scan gap " + std::to_string(min_scan_gap));
   const std::string stride_note = unless(
       coarse_stride_factor == 1, ", coarse strides x" + std::to_string(coarse_stride_factor));
+  CostOptions resolved = cost_flags;
+  resolved.kind = cost_kind_from_name(cost);
+  set_kernel_from_name(kernel, &resolved);
   std::snprintf(
       buf, sizeof buf,
-      "\nEach cell: rqecal mean (std) / the paper's mean absolute error. %s cost, %s "
+      "\nEach cell: rqecal mean (std) / the paper's mean absolute error. %s cost, %s kernel, %s "
       "cutoff, schedule %s, sigma %.3g m%s, %s, %d seeds, %.0f s logs, %.2f° beams, pose "
       "noise %.3g m / %.3g°%s, pose smoothing %.2f s, pose correction %d rounds, range smoothing "
       "%.3g°, thinning %zu%s%s; %.0f s in all.\n",
-      cost.c_str(), cutoff.c_str(), schedule.c_str(), sigma, radius_note.c_str(),
-      fix_scale ? "scale held (6-DoF)" : "all seven parameters", static_cast<int>(seed_ids.size()),
-      duration, beam_deg, noise_pos, noise_rot_deg, noise_seed_note.c_str(), smooth,
-      correction_rounds, smooth_ranges_deg, thin, stride_note.c_str(), search_note.c_str(), total_seconds);
+      cost.c_str(), resolved.plane_kernel ? "plane" : "isotropic", cutoff.c_str(), schedule.c_str(),
+      sigma, radius_note.c_str(), fix_scale ? "scale held (6-DoF)" : "all seven parameters",
+      static_cast<int>(seed_ids.size()), duration, beam_deg, noise_pos, noise_rot_deg,
+      noise_seed_note.c_str(), smooth, correction_rounds, smooth_ranges_deg, thin,
+      stride_note.c_str(), search_note.c_str(), total_seconds);
   md += buf;
   write_text_file(out + ".csv", csv);
   write_text_file(out + ".md", md);

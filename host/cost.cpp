@@ -16,6 +16,18 @@ CostKind cost_kind_from_name(const std::string& name) {
   throw Error("unknown cost '" + name + "' (expected paper, mean or point-mean)");
 }
 
+void set_kernel_from_name(const std::string& name, CostOptions* options) {
+  if (name == "auto") {
+    options->plane_kernel = options->kind == CostKind::kPointMean && options->plane_smear == 0 &&
+                            options->pose_sigma_pos == 0 && options->pose_sigma_rot == 0 &&
+                            options->range_sigma == 0;
+  } else if (name == "plane" || name == "isotropic") {
+    options->plane_kernel = name == "plane";
+  } else {
+    throw Error("unknown kernel '" + name + "' (expected auto, isotropic or plane)");
+  }
+}
+
 const char* cost_kind_name(CostKind kind) {
   switch (kind) {
     case CostKind::kPaper:

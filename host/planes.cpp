@@ -1,6 +1,6 @@
 // Surface normals over a uniform grid: each point's neighbours are met from its own cell's
-// 27-cell block, their offsets' moments summed in candidate order, so no pair is stored. In
-// crowded blocks every m-th candidate is enough.
+// 27-cell block, their offsets' moments summed in candidate order, so no pair is stored. On
+// crowded clouds every m-th point is enough as a neighbour.
 #include "rqecal/planes.hpp"
 
 #include <Eigen/Eigenvalues>
@@ -24,8 +24,55 @@ bool cell_before(const Cell& c, std::int64_t z, std::int64_t y, std::int64_t x) 
   return std::tie(c.z, c.y, c.x) < std::tie(z, y, x);
 }
 
-// Blocks with more candidates are sampled every m-th, m = candidates / this.
-constexpr std::uint32_t kCandidatesPerNormal = 256;
+// Clouds whose blocks hold more points than this on average are sampled (below).
+constexpr double kCandidatesPerNormal = 256;
+
+// Points sorted by (cell z, y, x, index), a total order, and their occupied cells.
+struct SortedGrid {
+  std::vector<std::uint32_t> index;  // the points' indices in that order
+  std::vector<Eigen::Vector3d> p;    // and their coordinates
+  std::vector<Cell> cells;
+
+  SortedGrid(const std::vector<Eigen::Vector3d>& points, const std::vector<std::uint32_t>& which,
+             const Eigen::Vector3d& lo, double h) {
+    std::vector<std::pair<std::array<std::int64_t, 3>, std::uint32_t>> keyed;
+    keyed.reserve(which.size());
+    for (const std::uint32_t i : which) {
+      const Eigen::Vector3d c = ((points[i] - lo) / h).array().floor();
+      keyed.push_back({{static_cast<std::int64_t>(c.z()), static_cast<std::int64_t>(c.y()),
+                        static_cast<std::int64_t>(c.x())},
+                       i});
+    }
+    std::sort(keyed.begin(), keyed.end());
+    for (std::size_t k = 0; k < keyed.size(); ++k) {
+      const auto& key = keyed[k].first;
+      index.push_back(keyed[k].second);
+      p.push_back(points[keyed[k].second]);
+      if (cells.empty() || std::tie(cells.back().z, cells.back().y, cells.back().x) !=
+                               std::tie(key[0], key[1], key[2])) {
+        cells.push_back({key[0], key[1], key[2], static_cast<std::uint32_t>(k), 0});
+      }
+      cells.back().end = static_cast<std::uint32_t>(k + 1);
+    }
+  }
+
+  // The point ranges of the 27 cells around cell c (of any grid with the same lo and h).
+  void block(const Cell& c, std::vector<std::pair<std::uint32_t, std::uint32_t>>* ranges) const {
+    ranges->clear();
+    for (std::int64_t dz = -1; dz <= 1; ++dz) {
+      for (std::int64_t dy = -1; dy <= 1; ++dy) {
+        // Cells x - 1 .. x + 1 of one (z, y) line are contiguous in the sorted cells.
+        auto it = std::lower_bound(cells.begin(), cells.end(), 0, [&](const Cell& a, int) {
+          return cell_before(a, c.z + dz, c.y + dy, c.x - 1);
+        });
+        for (; it != cells.end() && it->z == c.z + dz && it->y == c.y + dy && it->x <= c.x + 1;
+             ++it) {
+          ranges->emplace_back(it->begin, it->end);
+        }
+      }
+    }
+  }
+};
 
 }  // namespace
 
@@ -36,50 +83,48 @@ std::vector<Eigen::Vector3d> plane_normals(const std::vector<Eigen::Vector3d>& p
   if (n == 0 || !(radius > 0)) return normals;
   Eigen::Vector3d lo = points.front();
   for (const Eigen::Vector3d& p : points) lo = lo.cwiseMin(p);
-  const auto cell_of = [&](const Eigen::Vector3d& p) {
-    const Eigen::Vector3d c = ((p - lo) / radius).array().floor();
-    return std::array<std::int64_t, 3>{static_cast<std::int64_t>(c.z()),
-                                       static_cast<std::int64_t>(c.y()),
-                                       static_cast<std::int64_t>(c.x())};
-  };
-  // Points by (cell z, y, x, index): a total order, so the sums' order is fixed.
-  std::vector<std::pair<std::array<std::int64_t, 3>, std::uint32_t>> keyed(n);
-  for (std::size_t i = 0; i < n; ++i)
-    keyed[i] = {cell_of(points[i]), static_cast<std::uint32_t>(i)};
-  std::sort(keyed.begin(), keyed.end());
-  std::vector<Eigen::Vector3d> sorted(n);
-  for (std::size_t k = 0; k < n; ++k) sorted[k] = points[keyed[k].second];
-  std::vector<Cell> cells;
-  for (std::size_t k = 0; k < n; ++k) {
-    const auto& key = keyed[k].first;
-    if (cells.empty() || std::tie(cells.back().z, cells.back().y, cells.back().x) !=
-                             std::tie(key[0], key[1], key[2])) {
-      cells.push_back({key[0], key[1], key[2], static_cast<std::uint32_t>(k), 0});
+  std::vector<std::uint32_t> all(n);
+  for (std::size_t i = 0; i < n; ++i) all[i] = static_cast<std::uint32_t>(i);
+  const SortedGrid queries(points, all, lo, radius);
+  const bool parallel = n >= kParallelPoints;
+
+  // A plane's normal needs a few hundred neighbours, not the thousands of a crowded cloud: on
+  // one, the neighbours come from every m-th point by index, m from the mean block's points
+  // (so that which points are neighbours does not depend on where the cells fall).
+  double candidates = 0;
+  {
+    std::vector<std::pair<std::uint32_t, std::uint32_t>> ranges;
+    for (const Cell& c : queries.cells) {
+      queries.block(c, &ranges);
+      double in_block = 0;
+      for (const auto& [b, e] : ranges) in_block += e - b;
+      candidates += in_block * (c.end - c.begin);
     }
-    cells.back().end = static_cast<std::uint32_t>(k + 1);
   }
+  const auto m = static_cast<std::uint32_t>(
+      std::max(1.0, std::floor(candidates / static_cast<double>(n) / kCandidatesPerNormal)));
+  std::vector<std::uint32_t> sampled;
+  for (std::size_t i = 0; i < n; i += m) sampled.push_back(static_cast<std::uint32_t>(i));
+  const SortedGrid partners(points, sampled, lo, radius);
 
   const double r2 = radius * radius, cos_tilt = std::cos(options.max_tilt);
-  // Point k's normal from every m-th candidate of its cell's block (`ranges`, in order).
-  const auto normal_of = [&](std::size_t k,
-                             const std::vector<std::pair<std::uint32_t, std::uint32_t>>& ranges,
-                             std::uint32_t m) -> Eigen::Vector3d {
-    const Eigen::Vector3d& p = sorted[k];
+  // Point i's normal from its partners in `ranges`.
+  const auto normal_of =
+      [&](std::uint32_t i,
+          const std::vector<std::pair<std::uint32_t, std::uint32_t>>& ranges) -> Eigen::Vector3d {
+    const Eigen::Vector3d& p = points[i];
     Eigen::Vector3d sum = Eigen::Vector3d::Zero();
     Eigen::Matrix3d outer = Eigen::Matrix3d::Zero();
     int count = 0;
-    std::uint32_t next = 0, base = 0;  // positions in the block's candidates, one after another
     for (const auto& [b, e] : ranges) {
-      for (; next < base + (e - b); next += m) {
-        const std::uint32_t j = b + (next - base);
-        if (j == k) continue;
-        const Eigen::Vector3d d = sorted[j] - p;
+      for (std::uint32_t k = b; k < e; ++k) {
+        if (partners.index[k] == i) continue;
+        const Eigen::Vector3d d = partners.p[k] - p;
         if (d.squaredNorm() > r2) continue;
         sum += d;
         outer += d * d.transpose();
         ++count;
       }
-      base += e - b;
     }
     if (count < 5) return Eigen::Vector3d::Zero();  // too few neighbours for a plane
     const Eigen::Vector3d mean = sum / count;
@@ -93,29 +138,13 @@ std::vector<Eigen::Vector3d> plane_normals(const std::vector<Eigen::Vector3d>& p
     if (std::abs(normal.z()) < cos_tilt) return Eigen::Vector3d::Zero();
     return normal;
   };
-  in_two_halves(cells.size(), n >= kParallelPoints, [&](std::size_t begin, std::size_t end) {
+  in_two_halves(queries.cells.size(), parallel, [&](std::size_t begin, std::size_t end) {
     std::vector<std::pair<std::uint32_t, std::uint32_t>> ranges;
-    for (std::size_t ci = begin; ci < end; ++ci) {
-      const Cell& c = cells[ci];
-      ranges.clear();
-      std::uint32_t candidates = 0;
-      for (std::int64_t dz = -1; dz <= 1; ++dz) {
-        for (std::int64_t dy = -1; dy <= 1; ++dy) {
-          // Cells x - 1 .. x + 1 of one (z, y) line are contiguous in the sorted cells.
-          auto it = std::lower_bound(cells.begin(), cells.end(), 0, [&](const Cell& a, int) {
-            return cell_before(a, c.z + dz, c.y + dy, c.x - 1);
-          });
-          for (; it != cells.end() && it->z == c.z + dz && it->y == c.y + dy && it->x <= c.x + 1;
-               ++it) {
-            ranges.emplace_back(it->begin, it->end);
-            candidates += it->end - it->begin;
-          }
-        }
-      }
-      // A plane's normal needs a few hundred offsets, not the thousands of a crowded block.
-      const std::uint32_t m = std::max<std::uint32_t>(1, candidates / kCandidatesPerNormal);
-      for (std::uint32_t k = c.begin; k < c.end; ++k) {
-        normals[keyed[k].second] = normal_of(k, ranges, m);
+    for (std::size_t c = begin; c < end; ++c) {
+      const Cell& cell = queries.cells[c];
+      partners.block(cell, &ranges);
+      for (std::uint32_t k = cell.begin; k < cell.end; ++k) {
+        normals[queries.index[k]] = normal_of(queries.index[k], ranges);
       }
     }
   });

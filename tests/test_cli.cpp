@@ -263,8 +263,11 @@ TEST(Cli, CalibrateIgnoresTheWorldFrameAndTheClock) {
   for (const char* k : {"x", "y", "z"}) {
     EXPECT_NEAR(ca[k].get<double>(), cb[k].get<double>(), 0.5e-3) << k;
   }
+  // The plane kernel's normals are found where the final stage starts, which moves with the
+  // rounding too, by far less than the error: 0.010 deg of pitch apart here, 0.0005 with the
+  // isotropic kernel, 0.055 before the partner floor (docs/cost.md, "The plane kernel").
   for (const char* k : {"roll", "pitch", "yaw"}) {
-    EXPECT_NEAR(ca[k].get<double>(), cb[k].get<double>(), 0.01) << k << " (degrees)";
+    EXPECT_NEAR(ca[k].get<double>(), cb[k].get<double>(), 0.02) << k << " (degrees)";
   }
   EXPECT_NEAR(ca["scale"].get<double>(), cb["scale"].get<double>(), 1e-4);
 }

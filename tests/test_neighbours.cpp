@@ -107,8 +107,9 @@ TEST(Planes, NormalsMatchBruteForce) {
       Eigen::Vector3d mean = Eigen::Vector3d::Zero();
       for (const auto& v : d) mean += v / static_cast<double>(d.size());
       Eigen::Matrix3d C = Eigen::Matrix3d::Zero();
-      for (const auto& v : d)
+      for (const auto& v : d) {
         C += (v - mean) * (v - mean).transpose() / static_cast<double>(d.size());
+      }
       Eigen::SelfAdjointEigenSolver<Eigen::Matrix3d> solver(C);
       const Eigen::Vector3d l = solver.eigenvalues();
       if (l(1) >= 0.01 * l(2) && l(0) <= 0.1 * l(1)) want = solver.eigenvectors().col(0);
@@ -132,9 +133,10 @@ TEST(Planes, NormalsMatchBruteForce) {
   EXPECT_TRUE(level[1].isZero(0));
 }
 
-// A crowded plane, where each block is sampled (every m-th candidate): normals within 1 degree
-// of the plane's, at every point.
-TEST(Planes, CrowdedBlocksAreSampled) {
+// A crowded plane, where the neighbours are sampled (every m-th point): normals within 1 degree
+// of the plane's at 99 % of the points, within 5 at all that have one (the patch's edges and
+// corners have few neighbours; a corner point may have too few for a normal).
+TEST(Planes, CrowdedCloudsAreSampled) {
   std::mt19937 rng(6);
   std::uniform_real_distribution<double> u(-1, 1);
   std::normal_distribution<double> noise(0, 0.002);
@@ -145,5 +147,15 @@ TEST(Planes, CrowdedBlocksAreSampled) {
     p.push_back(a - n * n.dot(a) + noise(rng) * n);
   }
   const std::vector<Eigen::Vector3d> got = plane_normals(p, 0.25);
-  for (const Eigen::Vector3d& g : got) ASSERT_GT(std::abs(g.dot(n)), std::cos(deg2rad(1)));
+  std::size_t within_1 = 0, none = 0;
+  for (const Eigen::Vector3d& g : got) {
+    if (g.isZero(0)) {
+      ++none;
+      continue;
+    }
+    EXPECT_GT(std::abs(g.dot(n)), std::cos(deg2rad(5)));
+    within_1 += std::abs(g.dot(n)) > std::cos(deg2rad(1));
+  }
+  EXPECT_LT(none, 20u);
+  EXPECT_GT(within_1, 0.99 * static_cast<double>(got.size()));
 }

@@ -103,7 +103,8 @@ json calibration_json(const Calibration& c) {
 
 // Flags shared by `cost` and `calibrate`.
 struct CostFlags {
-  std::string poses, scans, backend = "opencl", device, neighbours = "grid", cost, cutoff = "auto";
+  std::string poses, scans, backend = "opencl", device, neighbours = "grid", cost, cutoff = "auto",
+                            kernel = "auto";
   CostOptions options;
   double pose_sigma_rot_deg = 0;
   double plane_max_tilt_deg = 90;
@@ -142,6 +143,15 @@ struct CostFlags {
                     "taper for the mean costs, hard for the paper's")
         ->check(CLI::IsMember({"auto", "hard", "taper"}))
         ->capture_default_str();
+    cmd->add_option(
+           "--kernel", kernel,
+           "plane: a return on a plane (its neighbours' least principal axis, found "
+           "at the first evaluation, in calibrate of its final stage, and held) counts only its "
+           "distance across the plane; isotropic: the full distance; auto: plane for "
+           "the point-mean cost without --pose-sigma-*, --range-sigma or "
+           "--plane-smear, isotropic otherwise (docs/cost.md)")
+        ->check(CLI::IsMember({"auto", "isotropic", "plane"}))
+        ->capture_default_str();
     cmd->add_option("--sigma", options.sigma, "Kernel standard deviation, m")
         ->capture_default_str();
     cmd->add_option("--radius", options.radius,
@@ -165,9 +175,6 @@ struct CostFlags {
                     "evaluation; it takes the room's kernel bias out and hurts Plane City "
                     "(docs/cost.md)")
         ->capture_default_str();
-    cmd->add_flag("--plane-kernel", options.plane_kernel,
-                  "Research: points on a plane count only the distance across it (calibrate: "
-                  "in the last stage), the normal as for --plane-smear (docs/cost.md)");
     cmd->add_option("--plane-max-tilt-deg", plane_max_tilt_deg,
                     "Research: --plane-smear only where the normal is within this many degrees "
                     "of vertical (floors and ceilings)")
@@ -213,6 +220,7 @@ struct CostFlags {
     o.device_grid = neighbours == "grid";
     o.kind = cost_kind_from_name(cost);
     o.taper = cutoff == "taper" || (cutoff == "auto" && o.kind != CostKind::kPaper);
+    set_kernel_from_name(kernel, &o);
     std::string why;
     if (!o.IsValid(&why)) throw Error(why);
     return o;

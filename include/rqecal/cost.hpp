@@ -27,6 +27,12 @@ enum class CostKind { kPaper, kMean, kPointMean };
 CostKind cost_kind_from_name(const std::string& name);
 const char* cost_kind_name(CostKind kind);
 
+struct CostOptions;
+// Sets options->plane_kernel from "isotropic", "plane" or "auto": the plane kernel for the
+// point-mean cost without pose or range covariances or a plane smear (what calibrate measured
+// best, docs/cost.md), else the isotropic kernel. Throws rqecal::Error on another name.
+void set_kernel_from_name(const std::string& name, CostOptions* options);
+
 struct CostOptions {
   CostKind kind = CostKind::kPaper;
   std::uint32_t min_scan_gap = 20;  // mean: pairs from scans at least this many scans apart
@@ -52,11 +58,12 @@ struct CostOptions {
   // evaluation, held in the world), so that the kernel measures distance across the surface
   // more than along it (m).
   double plane_smear = 0;
-  // Research: the plane kernel. A point on a plane (normal n as for plane_smear) counts only the
-  // distance across it, d^T n n^T d in place of |d|^2 (KernelParams::metric), with no change of
-  // normalisation: the smear's det S makes a smeared pair ~100x smaller than an unsmeared one,
-  // so with plane_flatness the unsmeared points outweighed the rest. Other points keep |d|^2.
-  // Not with pose or range covariances, nor with plane_smear.
+  // The plane kernel. A point on a plane (normal n as for plane_smear) counts only the distance
+  // across it, (n . d)^2 in place of |d|^2 (KernelParams::metric), with no change of
+  // normalisation (the smear's det S makes a smeared pair ~100x smaller than an unsmeared one).
+  // Other points keep |d|^2. A kernel along the surfaces rewards scan lines packed closer on a
+  // wall, which biased the room's pitch and z (docs/cost.md, "The plane kernel"). Not with pose
+  // or range covariances, nor with plane_smear. Off here; calibrate's "auto" turns it on.
   bool plane_kernel = false;
   // Research: calibrate_coarse_to_fine smears (or uses the plane kernel) in its coarse stages
   // too, not only in the last.

@@ -17,10 +17,11 @@ struct PlaneOptions {
 };
 
 // The unit normal of each point's neighbours within `radius` (itself excluded), or zero where
-// they are fewer than 5, lie on a line (one scan's), or fail `options`. A uniform grid of cells
-// of `radius`, no pair list, so memory stays linear in the points; where a cell's block holds
-// more than 256 points, every m-th of them is a candidate (~256). Deterministic, the same bits
-// on one thread or two.
+// they are fewer than 5, lie on a line (one scan's),
+// or fail `options`. A uniform grid of cells of `radius`, no pair list, so memory stays linear
+// in the points; where the cells' blocks hold more than 256 points on average, the neighbours
+// are taken from every m-th point by index (~256 a block). Deterministic, the same bits on one
+// thread or two.
 std::vector<Eigen::Vector3d> plane_normals(const std::vector<Eigen::Vector3d>& points,
                                            double radius, const PlaneOptions& options = {});
 
