@@ -11,13 +11,15 @@ target_link_libraries(paper_study PRIVATE rqecal CLI11::CLI11)
 # the largest error measured over the five environments (bench/RESULTS.md; 2x leaves room for
 # another CPU's rounding), looser than the paper's table: they catch regressions, they do not
 # claim the paper's accuracy. y's was re-set by the same rule when the coarse stages' strides
-# doubled, and z's when the partner floor became the default (Plane City's z 55 mm on this one
-# log; the 10-seed studies judged both changes; bench/RESULTS.md). z's bound is now above the
-# start's 50 mm, so for z this guards against blow-ups only.
+# doubled, z's when the partner floor became the default (Plane City's z 55 mm on this one log),
+# and all seven when the plane kernel did (its largest: x 4.0, y 8.6, z 53 mm, roll 0.135,
+# pitch 0.163, yaw 0.272 deg, scale 3.8e-3); the 10-seed studies judged those changes
+# (bench/RESULTS.md). z's bound is above the start's 50 mm, so for z this guards against
+# blow-ups only.
 if(RQECAL_BUILD_TESTS)
   add_test(NAME paper_study_reduced
            COMMAND paper_study --seeds 1 --duration 10 --beam-deg 1
-                   --max-errors 16,15,111,0.23,0.6,0.45,7.5
+                   --max-errors 8,17,107,0.27,0.33,0.54,7.6
                    --out ${CMAKE_CURRENT_BINARY_DIR}/paper_study_reduced)
   set_tests_properties(paper_study_reduced PROPERTIES TIMEOUT 1200)
 endif()

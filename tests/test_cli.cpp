@@ -247,27 +247,35 @@ TEST(Cli, CalibrateIgnoresTheWorldFrameAndTheClock) {
     std::getline(f, s);
     return s;
   }();
-  const std::string out_a = ::testing::TempDir() + "/rqecal_cli_frame_a.json";
-  const std::string out_b = ::testing::TempDir() + "/rqecal_cli_frame_b.json";
-  const CliRun a = run("calibrate --quiet --poses " + ex + "/poses.txt --scans " + ex +
-                       "/scans.txt" + init + " --out " + out_a);
-  const CliRun b = run("calibrate --quiet --poses " + temp("moved_poses.txt", poses) + " --scans " +
-                       temp("later_scans.txt", scans) + init + " --out " + out_b);
-  ASSERT_EQ(a.code, 0) << a.output;
-  ASSERT_EQ(b.code, 0) << b.output;
-  const auto read = [](const std::string& path) {
-    std::ifstream f(path);
+  const std::string moved =
+      " --poses " + temp("moved_poses.txt", poses) + " --scans " + temp("later_scans.txt", scans);
+  const std::string as_bundled = " --poses " + ex + "/poses.txt --scans " + ex + "/scans.txt";
+  const auto calibrate = [&](const std::string& input, const std::string& flags) {
+    const std::string out = ::testing::TempDir() + "/rqecal_cli_frame.json";
+    const CliRun r = run("calibrate --quiet" + input + init + flags + " --out " + out);
+    EXPECT_EQ(r.code, 0) << r.output;
+    std::ifstream f(out);
     return nlohmann::json::parse(f)["calibration"];
   };
-  const nlohmann::json ca = read(out_a), cb = read(out_b);
-  for (const char* k : {"x", "y", "z"}) {
-    EXPECT_NEAR(ca[k].get<double>(), cb[k].get<double>(), 0.5e-3) << k;
+  // {kernel flags, mm, degrees, scale}. The isotropic kernel: the same answer to rounding (before
+  // the partner floor z was 26 mm and pitch 0.055 deg apart). The plane kernel's normals are
+  // found where the final stage starts, which moves with the rounding too, so its answer does,
+  // by far less than its error: 0.87 mm and 0.033 deg apart here (docs/cost.md, "The plane
+  // kernel").
+  const struct {
+    const char* flags;
+    double mm, deg, scale;
+  } kernels[] = {{" --kernel isotropic", 0.5, 0.01, 1e-4}, {"", 2, 0.06, 2e-4}};
+  for (const auto& kernel : kernels) {
+    SCOPED_TRACE(kernel.flags);
+    const nlohmann::json ca = calibrate(as_bundled, kernel.flags),
+                         cb = calibrate(moved, kernel.flags);
+    for (const char* k : {"x", "y", "z"}) {
+      EXPECT_NEAR(ca[k].get<double>(), cb[k].get<double>(), kernel.mm * 1e-3) << k;
+    }
+    for (const char* k : {"roll", "pitch", "yaw"}) {
+      EXPECT_NEAR(ca[k].get<double>(), cb[k].get<double>(), kernel.deg) << k << " (degrees)";
+    }
+    EXPECT_NEAR(ca["scale"].get<double>(), cb["scale"].get<double>(), kernel.scale);
   }
-  // The plane kernel's normals are found where the final stage starts, which moves with the
-  // rounding too, by far less than the error: 0.010 deg of pitch apart here, 0.0005 with the
-  // isotropic kernel, 0.055 before the partner floor (docs/cost.md, "The plane kernel").
-  for (const char* k : {"roll", "pitch", "yaw"}) {
-    EXPECT_NEAR(ca[k].get<double>(), cb[k].get<double>(), 0.02) << k << " (degrees)";
-  }
-  EXPECT_NEAR(ca["scale"].get<double>(), cb["scale"].get<double>(), 1e-4);
 }

@@ -145,7 +145,8 @@ struct CostFlags {
         ->capture_default_str();
     cmd->add_option(
            "--kernel", kernel,
-           "plane: a return on a plane (its neighbours' least principal axis, found "
+           "plane: a return on a plane (--plane-flatness; the normal its neighbours' least axis, "
+           "found "
            "at the first evaluation, in calibrate of its final stage, and held) counts only its "
            "distance across the plane; isotropic: the full distance; auto: plane for "
            "the point-mean cost without --pose-sigma-*, --range-sigma or "
@@ -174,6 +175,11 @@ struct CostFlags {
                     "(calibrate: in the last stage), its normal from its partners at the first "
                     "evaluation; it takes the room's kernel bias out and hurts Plane City "
                     "(docs/cost.md)")
+        ->capture_default_str();
+    cmd->add_option("--plane-flatness", options.plane_flatness,
+                    "The plane kernel (or smear) only where the least principal variance of a "
+                    "return's neighbours is at most this fraction of the middle one (1: wherever "
+                    "they do not lie on a line)")
         ->capture_default_str();
     cmd->add_option("--plane-max-tilt-deg", plane_max_tilt_deg,
                     "Research: --plane-smear only where the normal is within this many degrees "

@@ -68,10 +68,11 @@ struct CostOptions {
   // Research: calibrate_coarse_to_fine smears (or uses the plane kernel) in its coarse stages
   // too, not only in the last.
   bool plane_smear_coarse = false;
-  // Research: smear (or plane kernel) only points whose partners lie on a plane: the least
-  // principal variance at most this fraction of the middle one (posts and corners keep the
-  // isotropic kernel).
-  double plane_flatness = 1;
+  // The plane kernel (or the smear) only for points whose partners lie on a plane: the least
+  // principal variance at most this fraction of the middle one (posts, edges and corners keep
+  // the isotropic kernel). 1: wherever they do not lie on a line, which cost the independent
+  // simulator's yard of boxes and posts (docs/cost.md, "The plane kernel").
+  double plane_flatness = 0.1;
   // Research: smear only points whose normal is within this angle of the world's vertical (rad;
   // floors and ceilings), pi / 2: any.
   double plane_max_tilt = kPi / 2;
