@@ -143,14 +143,12 @@ struct CostFlags {
                     "taper for the mean costs, hard for the paper's")
         ->check(CLI::IsMember({"auto", "hard", "taper"}))
         ->capture_default_str();
-    cmd->add_option(
-           "--kernel", kernel,
-           "plane: a return on a plane (--plane-flatness; the normal its neighbours' least axis, "
-           "found "
-           "at the first evaluation, in calibrate of its final stage, and held) counts only its "
-           "distance across the plane; isotropic: the full distance; auto: plane for "
-           "the point-mean cost without --pose-sigma-*, --range-sigma or "
-           "--plane-smear, isotropic otherwise (docs/cost.md)")
+    cmd->add_option("--kernel", kernel,
+                    "plane: a return whose neighbours lie on a plane (--plane-flatness) counts "
+                    "only its distance across it, the normal found at the first evaluation (in "
+                    "calibrate, of its final stage) and held; isotropic: the full distance; "
+                    "auto: plane for the point-mean cost without --pose-sigma-*, --range-sigma "
+                    "or --plane-smear, isotropic otherwise (docs/cost.md)")
         ->check(CLI::IsMember({"auto", "isotropic", "plane"}))
         ->capture_default_str();
     cmd->add_option("--sigma", options.sigma, "Kernel standard deviation, m")
