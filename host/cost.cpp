@@ -65,8 +65,9 @@ bool CostOptions::IsValid(std::string* why) const {
   if (!(plane_smear >= 0) || !std::isfinite(plane_smear)) {
     return bad("plane_smear must not be negative");
   }
-  if (plane_kernel && plane_smear > 0)
+  if (plane_kernel && plane_smear > 0) {
     return bad("plane_kernel and plane_smear exclude each other");
+  }
   if (plane_kernel && (pose_sigma_pos > 0 || pose_sigma_rot > 0 || range_sigma > 0)) {
     return bad("plane_kernel replaces the points' covariances: no pose or range sigma with it");
   }
@@ -161,7 +162,19 @@ void CostFunction::estimate_planes() {
   PlaneOptions planes;
   planes.flatness = options_.plane_flatness;
   planes.max_tilt = options_.plane_max_tilt;
-  plane_normal_ = plane_normals(cloud_.p_G, radius_, planes);
+  const std::vector<Eigen::Vector3d> normals = plane_normals(cloud_.p_G, radius_, planes);
+  const double s2 = options_.plane_smear * options_.plane_smear;
+  const Eigen::Matrix3d I = Eigen::Matrix3d::Identity();
+  plane_cov_.resize(normals.size());
+  for (std::size_t i = 0; i < normals.size(); ++i) {
+    const Eigen::Vector3d& n = normals[i];
+    const bool flat = !n.isZero(0);
+    if (options_.plane_kernel) {  // the metric, not a covariance (KernelParams::metric)
+      plane_cov_[i] = flat ? SymMat3{n.x(), n.y(), n.z(), 0, 0, 0} : SymMat3{0, 0, 0, 1, 0, 0};
+    } else {
+      plane_cov_[i] = flat ? to_sym(s2 * (I - n * n.transpose())) : SymMat3{0, 0, 0, 0, 0, 0};
+    }
+  }
 }
 
 CostEvaluation CostFunction::evaluate(const Calibration& calib) {
@@ -172,20 +185,15 @@ CostEvaluation CostFunction::evaluate(const Calibration& calib) {
   if (options_.plane_smear > 0 || options_.plane_kernel) {
     // Scans drop out only at the log's ends (the time offset), so the first scan and the size
     // say whether the points are still the ones the normals were found for.
-    if (plane_normal_.size() != cloud_.size() || planes_first_scan_ != cloud_.scan.front()) {
+    if (plane_cov_.size() != cloud_.size() || planes_first_scan_ != cloud_.scan.front()) {
       estimate_planes();
       planes_first_scan_ = cloud_.scan.front();
     }
-    const double s2 = options_.plane_smear * options_.plane_smear;
-    const Eigen::Matrix3d I = Eigen::Matrix3d::Identity();
-    for (std::size_t i = 0; i < cloud_.size(); ++i) {
-      const Eigen::Vector3d& n = plane_normal_[i];
-      const bool flat = !n.isZero(0);
-      if (options_.plane_kernel) {  // the metric, not a covariance (KernelParams::metric)
-        cloud_.cov[i] = flat ? SymMat3{n.x(), n.y(), n.z(), 0, 0, 0} : SymMat3{0, 0, 0, 1, 0, 0};
-      } else if (flat) {
-        const SymMat3 smear = to_sym(s2 * (I - n * n.transpose()));
-        for (int k = 0; k < 6; ++k) cloud_.cov[i][k] += smear[k];
+    if (options_.plane_kernel) {
+      cloud_.cov = plane_cov_;
+    } else {
+      for (std::size_t i = 0; i < cloud_.size(); ++i) {
+        for (int k = 0; k < 6; ++k) cloud_.cov[i][k] += plane_cov_[i][k];
       }
     }
     cloud_.zero_covariance = false;

@@ -8,6 +8,7 @@
 #include <array>
 #include <cmath>
 #include <cstdint>
+#include <optional>
 #include <tuple>
 
 #include "parallel.hpp"
@@ -103,9 +104,13 @@ std::vector<Eigen::Vector3d> plane_normals(const std::vector<Eigen::Vector3d>& p
   }
   const auto m = static_cast<std::uint32_t>(
       std::max(1.0, std::floor(candidates / static_cast<double>(n) / kCandidatesPerNormal)));
-  std::vector<std::uint32_t> sampled;
-  for (std::size_t i = 0; i < n; i += m) sampled.push_back(static_cast<std::uint32_t>(i));
-  const SortedGrid partners(points, sampled, lo, radius);
+  std::optional<SortedGrid> sampled_grid;  // m = 1: the neighbours are the queries' own grid
+  if (m > 1) {
+    std::vector<std::uint32_t> sampled;
+    for (std::size_t i = 0; i < n; i += m) sampled.push_back(static_cast<std::uint32_t>(i));
+    sampled_grid.emplace(points, sampled, lo, radius);
+  }
+  const SortedGrid& partners = sampled_grid ? *sampled_grid : queries;
 
   const double r2 = radius * radius, cos_tilt = std::cos(options.max_tilt);
   // Point i's normal from its partners in `ranges`.

@@ -127,7 +127,7 @@ class CostFunction {
 
  private:
   KernelSums list_sum();  // over the FLANN pair list, with the skin
-  // plane_smear or plane_kernel: each point's plane normal from the cloud as it is (zero: none).
+  // plane_smear or plane_kernel: plane_cov_ from the normals of the cloud as it is.
   void estimate_planes();
   KernelParams kernel_params() const;
 
@@ -143,8 +143,9 @@ class CostFunction {
   PairList candidates_;
   SkinAnchor candidates_at_;  // where the points were at the last search
   std::size_t neighbour_searches_ = 0;
-  std::vector<Eigen::Vector3d> plane_normal_;  // each point's plane normal, or zero
-  std::uint32_t planes_first_scan_ = 0;        // the scan of the first point they were found for
+  // Held for a stage: each point's metric (plane_kernel) or its smear, added to its covariance.
+  std::vector<SymMat3> plane_cov_;
+  std::uint32_t planes_first_scan_ = 0;  // the scan of the first point they were found for
 };
 
 }  // namespace rqecal
