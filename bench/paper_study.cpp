@@ -109,6 +109,10 @@ int main(int argc, char** argv) {
                  "Research: smear only points whose least principal variance is at most this "
                  "fraction of the middle one")
       ->capture_default_str();
+  app.add_option("--plane-softness", cost_flags.plane_softness,
+                 "Research: ramp the flatness test over [flatness / this, flatness x this] "
+                 "(1: a step)")
+      ->capture_default_str();
   app.add_option("--plane-max-tilt-deg", plane_max_tilt_deg,
                  "Research: smear only points whose normal is within this angle of vertical")
       ->capture_default_str();

@@ -74,6 +74,9 @@ bool CostOptions::IsValid(std::string* why) const {
   if (!(plane_flatness > 0) || !std::isfinite(plane_flatness)) {
     return bad("plane_flatness must be > 0");
   }
+  if (!(plane_softness >= 1) || !std::isfinite(plane_softness)) {
+    return bad("plane_softness must be >= 1");
+  }
   if (!(plane_max_tilt >= 0 && plane_max_tilt <= kPi / 2)) {
     return bad("plane_max_tilt must lie in [0, 90] degrees");
   }
@@ -161,18 +164,21 @@ KernelParams CostFunction::kernel_params() const {
 void CostFunction::estimate_planes() {
   PlaneOptions planes;
   planes.flatness = options_.plane_flatness;
+  planes.softness = options_.plane_softness;
   planes.max_tilt = options_.plane_max_tilt;
-  const std::vector<Eigen::Vector3d> normals = plane_normals(cloud_.p_G, radius_, planes);
+  const std::vector<SurfaceNormal> surfaces = plane_normals(cloud_.p_G, radius_, planes);
   const double s2 = options_.plane_smear * options_.plane_smear;
   const Eigen::Matrix3d I = Eigen::Matrix3d::Identity();
-  plane_cov_.resize(normals.size());
-  for (std::size_t i = 0; i < normals.size(); ++i) {
-    const Eigen::Vector3d& n = normals[i];
-    const bool flat = !n.isZero(0);
-    if (options_.plane_kernel) {  // the metric, not a covariance (KernelParams::metric)
-      plane_cov_[i] = flat ? SymMat3{n.x(), n.y(), n.z(), 0, 0, 0} : SymMat3{0, 0, 0, 1, 0, 0};
+  plane_cov_.resize(surfaces.size());
+  for (std::size_t i = 0; i < surfaces.size(); ++i) {
+    const Eigen::Vector3d& n = surfaces[i].normal;
+    const double a = surfaces[i].weight;
+    if (options_.plane_kernel) {
+      // The metric a n n^T + (1 - a) I as (sqrt(a) n, 1 - a) (KernelParams::metric).
+      const Eigen::Vector3d v = a == 1 ? n : std::sqrt(a) * n;
+      plane_cov_[i] = SymMat3{v.x(), v.y(), v.z(), 1 - a, 0, 0};
     } else {
-      plane_cov_[i] = flat ? to_sym(s2 * (I - n * n.transpose())) : SymMat3{0, 0, 0, 0, 0, 0};
+      plane_cov_[i] = to_sym(a * s2 * (I - n * n.transpose()));
     }
   }
 }

@@ -77,10 +77,10 @@ struct SortedGrid {
 
 }  // namespace
 
-std::vector<Eigen::Vector3d> plane_normals(const std::vector<Eigen::Vector3d>& points,
-                                           double radius, const PlaneOptions& options) {
+std::vector<SurfaceNormal> plane_normals(const std::vector<Eigen::Vector3d>& points, double radius,
+                                         const PlaneOptions& options) {
   const std::size_t n = points.size();
-  std::vector<Eigen::Vector3d> normals(n, Eigen::Vector3d::Zero());
+  std::vector<SurfaceNormal> normals(n);
   if (n == 0 || !(radius > 0)) return normals;
   Eigen::Vector3d lo = points.front();
   for (const Eigen::Vector3d& p : points) lo = lo.cwiseMin(p);
@@ -113,10 +113,12 @@ std::vector<Eigen::Vector3d> plane_normals(const std::vector<Eigen::Vector3d>& p
   const SortedGrid& partners = sampled_grid ? *sampled_grid : queries;
 
   const double r2 = radius * radius, cos_tilt = std::cos(options.max_tilt);
-  // Point i's normal from its partners in `ranges`.
+  const double soft = std::max(1.0, options.softness);
+  const double flat_lo = options.flatness / soft, flat_hi = options.flatness * soft;
+  // Point i's surface from its partners in `ranges`.
   const auto normal_of =
       [&](std::uint32_t i,
-          const std::vector<std::pair<std::uint32_t, std::uint32_t>>& ranges) -> Eigen::Vector3d {
+          const std::vector<std::pair<std::uint32_t, std::uint32_t>>& ranges) -> SurfaceNormal {
     const Eigen::Vector3d& p = points[i];
     Eigen::Vector3d sum = Eigen::Vector3d::Zero();
     Eigen::Matrix3d outer = Eigen::Matrix3d::Zero();
@@ -131,17 +133,19 @@ std::vector<Eigen::Vector3d> plane_normals(const std::vector<Eigen::Vector3d>& p
         ++count;
       }
     }
-    if (count < 5) return Eigen::Vector3d::Zero();  // too few neighbours for a plane
+    if (count < 5) return {};  // too few neighbours for a plane
     const Eigen::Vector3d mean = sum / count;
     const Eigen::Matrix3d C = outer / count - mean * mean.transpose();
     Eigen::SelfAdjointEigenSolver<Eigen::Matrix3d> solver;
     solver.computeDirect(C);
     const Eigen::Vector3d& l = solver.eigenvalues();
     // Neighbours along a line (one scan's) leave the normal undefined.
-    if (l(1) < 0.01 * l(2) || l(0) > options.flatness * l(1)) return Eigen::Vector3d::Zero();
+    if (l(1) < 0.01 * l(2) || l(0) > flat_hi * l(1)) return {};
     const Eigen::Vector3d normal = solver.eigenvectors().col(0);
-    if (std::abs(normal.z()) < cos_tilt) return Eigen::Vector3d::Zero();
-    return normal;
+    if (std::abs(normal.z()) < cos_tilt) return {};
+    const double weight =
+        l(0) <= flat_lo * l(1) ? 1 : std::log(flat_hi * l(1) / l(0)) / std::log(flat_hi / flat_lo);
+    return {normal, weight};
   };
   in_two_halves(queries.cells.size(), parallel, [&](std::size_t begin, std::size_t end) {
     std::vector<std::pair<std::uint32_t, std::uint32_t>> ranges;

@@ -272,14 +272,17 @@ TEST(Cost, PlaneKernelMatchesBruteForce) {
   for (auto& p : cloud.p_G) p = 0.6 * p;
   std::mt19937 rng(3);
   std::normal_distribution<double> g(0, 1);
+  std::uniform_real_distribution<double> u(0, 1);
   std::vector<Eigen::Vector3d> normal(cloud.size(), Eigen::Vector3d::Zero());
+  std::vector<double> flat(cloud.size(), 0);  // the plane's weight (PlaneOptions::softness)
   for (std::size_t i = 0; i < cloud.size(); ++i) {
     if (i % 3 == 0) continue;  // a third keep the isotropic kernel
     normal[i] = Eigen::Vector3d(g(rng), g(rng), g(rng)).normalized();
+    flat[i] = i % 3 == 1 ? 1 : u(rng);  // and a third blend the two
   }
   const double peak = std::pow(2 * kPi * 2 * sigma * sigma, -1.5);
   const auto across = [&](std::size_t i, const Eigen::Vector3d& d) {
-    return normal[i].isZero(0) ? d.squaredNorm() : std::pow(normal[i].dot(d), 2);
+    return flat[i] * std::pow(normal[i].dot(d), 2) + (1 - flat[i]) * d.squaredNorm();
   };
   for (const bool per_point : {false, true}) {
     double pair_sum = 0, used = 0;
@@ -310,9 +313,9 @@ TEST(Cost, PlaneKernelMatchesBruteForce) {
     WorldCloud metric = cloud;
     WorldCloud identity = cloud;
     for (std::size_t i = 0; i < cloud.size(); ++i) {
-      const Eigen::Vector3d& n = normal[i];  // the metric n n^T + w I as (n, w)
-      metric.cov[i] =
-          n.isZero(0) ? SymMat3{0, 0, 0, 1, 0, 0} : SymMat3{n.x(), n.y(), n.z(), 0, 0, 0};
+      // The metric a n n^T + (1 - a) I as (sqrt(a) n, 1 - a).
+      const Eigen::Vector3d n = std::sqrt(flat[i]) * normal[i];
+      metric.cov[i] = SymMat3{n.x(), n.y(), n.z(), 1 - flat[i], 0, 0};
       identity.cov[i] = {0, 0, 0, 1, 0, 0};
     }
     metric.zero_covariance = identity.zero_covariance = false;

@@ -91,10 +91,14 @@ TEST(Planes, NormalsMatchBruteForce) {
   }
   for (int i = 0; i < 200; ++i) p.emplace_back(-3 + 0.01 * i, 2, 2);  // a line: no normal
   for (int i = 0; i < 20; ++i) p.emplace_back(10 + u(rng), 10 + u(rng), 10 + u(rng));  // strays
+  for (int i = 0; i < 400; ++i) {  // a thick slab: some points between the ramp's ends
+    const double thickness = 0.01 + 0.03 * (u(rng) + 1);
+    p.emplace_back(-5 + 0.5 * u(rng), -5 + 0.5 * u(rng), -5 + thickness * u(rng));
+  }
   const double r = 0.25;
   PlaneOptions options;
   options.flatness = 0.1;
-  const std::vector<Eigen::Vector3d> got = plane_normals(p, r, options);
+  const std::vector<SurfaceNormal> got = plane_normals(p, r, options);
   ASSERT_EQ(got.size(), p.size());
   std::size_t with_normal = 0;
   for (std::size_t i = 0; i < p.size(); ++i) {
@@ -115,22 +119,53 @@ TEST(Planes, NormalsMatchBruteForce) {
       if (l(1) >= 0.01 * l(2) && l(0) <= 0.1 * l(1)) want = solver.eigenvectors().col(0);
     }
     SCOPED_TRACE(testing::Message() << "point " << i);
-    ASSERT_EQ(got[i].isZero(0), want.isZero(0));
+    ASSERT_EQ(got[i].normal.isZero(0), want.isZero(0));
+    ASSERT_EQ(got[i].weight, want.isZero(0) ? 0 : 1);  // a step: softness 1
     if (want.isZero(0)) continue;
     ++with_normal;
-    EXPECT_GT(std::abs(got[i].dot(want)), 1 - 1e-9);
-    EXPECT_NEAR(got[i].norm(), 1, 1e-12);
+    EXPECT_GT(std::abs(got[i].normal.dot(want)), 1 - 1e-9);
+    EXPECT_NEAR(got[i].normal.norm(), 1, 1e-12);
   }
   EXPECT_GT(with_normal, 2800u);  // the planes' points, less a few at their edges
   for (std::size_t i = 0; i < 1500; ++i) {
-    EXPECT_GT(std::abs(got[2 * i].dot(n1)), 0.99);
-    EXPECT_GT(std::abs(got[2 * i + 1].dot(n2)), 0.99);
+    EXPECT_GT(std::abs(got[2 * i].normal.dot(n1)), 0.99);
+    EXPECT_GT(std::abs(got[2 * i + 1].normal.dot(n2)), 0.99);
   }
+  // A ramp: weight 1 up to flatness / 2, 0 from flatness x 2, log-linear between.
+  PlaneOptions ramp = options;
+  ramp.softness = 2;
+  const std::vector<SurfaceNormal> soft = plane_normals(p, r, ramp);
+  std::size_t blended = 0;
+  for (std::size_t i = 0; i < p.size(); ++i) {
+    std::vector<Eigen::Vector3d> d;
+    for (std::size_t j = 0; j < p.size(); ++j) {
+      if (j != i && (p[j] - p[i]).norm() <= r) d.push_back(p[j] - p[i]);
+    }
+    double want = 0;
+    if (d.size() >= 5) {
+      Eigen::Matrix3d C = Eigen::Matrix3d::Zero();
+      Eigen::Vector3d mean = Eigen::Vector3d::Zero();
+      for (const auto& v : d) mean += v / static_cast<double>(d.size());
+      for (const auto& v : d) {
+        C += (v - mean) * (v - mean).transpose() / static_cast<double>(d.size());
+      }
+      const Eigen::Vector3d l = Eigen::SelfAdjointEigenSolver<Eigen::Matrix3d>(C).eigenvalues();
+      const double ratio = l(0) / l(1);
+      if (l(1) >= 0.01 * l(2) && ratio <= 0.2) {
+        want = ratio <= 0.05 ? 1 : std::log(0.2 / ratio) / std::log(4.0);
+      }
+    }
+    SCOPED_TRACE(testing::Message() << "point " << i);
+    EXPECT_NEAR(soft[i].weight, want, 1e-9);
+    EXPECT_EQ(soft[i].normal.isZero(0), want == 0);
+    blended += want > 0 && want < 1;
+  }
+  EXPECT_GT(blended, 0u);
   PlaneOptions floors;
   floors.max_tilt = deg2rad(30);  // n1 is 13 deg from vertical, n2 84 deg
-  const std::vector<Eigen::Vector3d> level = plane_normals(p, r, floors);
-  EXPECT_FALSE(level[0].isZero(0));
-  EXPECT_TRUE(level[1].isZero(0));
+  const std::vector<SurfaceNormal> level = plane_normals(p, r, floors);
+  EXPECT_FALSE(level[0].normal.isZero(0));
+  EXPECT_TRUE(level[1].normal.isZero(0));
 }
 
 // A crowded plane, where the neighbours are sampled (every m-th point): normals within 1 degree
@@ -146,7 +181,8 @@ TEST(Planes, CrowdedCloudsAreSampled) {
     const Eigen::Vector3d a(u(rng), u(rng), u(rng));
     p.push_back(a - n * n.dot(a) + noise(rng) * n);
   }
-  const std::vector<Eigen::Vector3d> got = plane_normals(p, 0.25);
+  std::vector<Eigen::Vector3d> got;
+  for (const SurfaceNormal& s : plane_normals(p, 0.25)) got.push_back(s.normal);
   std::size_t within_1 = 0, none = 0;
   for (const Eigen::Vector3d& g : got) {
     if (g.isZero(0)) {

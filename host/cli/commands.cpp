@@ -179,6 +179,12 @@ struct CostFlags {
                     "return's neighbours is at most this fraction of the middle one (1: wherever "
                     "they do not lie on a line)")
         ->capture_default_str();
+    cmd->add_option("--plane-softness", options.plane_softness,
+                    "Research: ramp the flatness test from --plane-flatness / this to "
+                    "--plane-flatness x this, blending the plane kernel into the isotropic one "
+                    "(1: a step)")
+        ->check(CLI::Range(1.0, 1e6))
+        ->capture_default_str();
     cmd->add_option("--plane-max-tilt-deg", plane_max_tilt_deg,
                     "Research: --plane-smear only where the normal is within this many degrees "
                     "of vertical (floors and ceilings)")

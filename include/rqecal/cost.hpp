@@ -73,6 +73,9 @@ struct CostOptions {
   // the isotropic kernel). 1: wherever they do not lie on a line, which cost the independent
   // simulator's yard of boxes and posts (docs/cost.md, "The plane kernel").
   double plane_flatness = 0.1;
+  // Research: the flatness test as a ramp over [flatness / softness, flatness * softness],
+  // the plane's metric blended into the isotropic one (PlaneOptions::softness; 1: a step).
+  double plane_softness = 1;
   // Research: smear only points whose normal is within this angle of the world's vertical (rad;
   // floors and ceilings), pi / 2: any.
   double plane_max_tilt = kPi / 2;
