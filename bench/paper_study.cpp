@@ -68,6 +68,7 @@ int main(int argc, char** argv) {
   double xtol = CalibrateOptions{}.xtol;
   std::uint32_t min_scan_gap = CostOptions{}.min_scan_gap;
   std::size_t coarse_stride_factor = 1;
+  bool planes_coarse = false;
   std::string rounds_csv, before_csv;
   int correct_poses = -1;
   PoseCorrectionOptions correction;
@@ -103,7 +104,7 @@ int main(int argc, char** argv) {
                  "auto (plane for the point-mean cost, as rqecal calibrate), isotropic or plane")
       ->check(CLI::IsMember({"auto", "isotropic", "plane"}))
       ->capture_default_str();
-  app.add_flag("--plane-smear-coarse", cost_flags.plane_smear_coarse,
+  app.add_flag("--plane-smear-coarse", planes_coarse,
                "Research: smear (or the plane kernel) in the coarse stages too");
   app.add_option("--plane-flatness", cost_flags.plane_flatness,
                  "Research: smear only points whose least principal variance is at most this "
@@ -306,6 +307,7 @@ int main(int argc, char** argv) {
       for (KernelStage& stage : stages) {
         if (coarse_restarts >= 0) stage.restarts = coarse_restarts;
         stage.stride *= coarse_stride_factor;
+        stage.planes = planes_coarse;
       }
       stages.push_back({sigma, radius});
       // Per (stage, round): the stage's evaluations and best point when the round ended.
@@ -414,17 +416,24 @@ int main(int argc, char** argv) {
   CostOptions resolved = cost_flags;
   resolved.kind = cost_kind_from_name(cost);
   set_kernel_from_name(kernel, &resolved);
+  const std::string kernel_note =
+      !resolved.plane_kernel ? ""
+                             : " (flatness " + format_g(resolved.plane_flatness) +
+                                   unless(resolved.plane_softness == 1,
+                                          ", softness " + format_g(resolved.plane_softness)) +
+                                   (planes_coarse ? ", every stage" : ", the last stage") + ")";
   std::snprintf(
       buf, sizeof buf,
-      "\nEach cell: rqecal mean (std) / the paper's mean absolute error. %s cost, %s kernel, %s "
+      "\nEach cell: rqecal mean (std) / the paper's mean absolute error. %s cost, %s kernel%s, %s "
       "cutoff, schedule %s, sigma %.3g m%s, %s, %d seeds, %.0f s logs, %.2f° beams, pose "
       "noise %.3g m / %.3g°%s, pose smoothing %.2f s, pose correction %d rounds, range smoothing "
       "%.3g°, thinning %zu%s%s; %.0f s in all.\n",
-      cost.c_str(), resolved.plane_kernel ? "plane" : "isotropic", cutoff.c_str(), schedule.c_str(),
-      sigma, radius_note.c_str(), fix_scale ? "scale held (6-DoF)" : "all seven parameters",
-      static_cast<int>(seed_ids.size()), duration, beam_deg, noise_pos, noise_rot_deg,
-      noise_seed_note.c_str(), smooth, correction_rounds, smooth_ranges_deg, thin,
-      stride_note.c_str(), search_note.c_str(), total_seconds);
+      cost.c_str(), resolved.plane_kernel ? "plane" : "isotropic", kernel_note.c_str(),
+      cutoff.c_str(), schedule.c_str(), sigma, radius_note.c_str(),
+      fix_scale ? "scale held (6-DoF)" : "all seven parameters", static_cast<int>(seed_ids.size()),
+      duration, beam_deg, noise_pos, noise_rot_deg, noise_seed_note.c_str(), smooth,
+      correction_rounds, smooth_ranges_deg, thin, stride_note.c_str(), search_note.c_str(),
+      total_seconds);
   md += buf;
   write_text_file(out + ".csv", csv);
   write_text_file(out + ".md", md);

@@ -272,6 +272,7 @@ std::vector<KernelStage> default_coarse_stages(double sigma, double radius) {
   for (KernelStage& stage : stages) {
     stage.hold[kZ] = true;
     stage.restarts = 0;
+    stage.planes = false;
   }
   return stages;
 }
@@ -288,7 +289,7 @@ CalibrationReport calibrate_coarse_to_fine(
     CostOptions o = cost_options;
     o.sigma = stages[s].sigma;
     o.radius = stages[s].radius;
-    if (s + 1 < stages.size() && !o.plane_smear_coarse) {
+    if (!stages[s].planes) {
       o.plane_smear = 0;
       o.plane_kernel = false;
     }

@@ -87,7 +87,9 @@ KernelStage parse_stage(const std::string& item) {
     if (!parse_finite(fields[i], &v[i]) || !(v[i] > 0)) throw Error(bad);
   }
   if (v[2] != std::floor(v[2]) || v[2] > 1e6) throw Error(bad);
-  return {v[0], v[1], static_cast<std::size_t>(v[2])};
+  KernelStage stage{v[0], v[1], static_cast<std::size_t>(v[2])};
+  stage.planes = false;  // a coarse stage (default_coarse_stages)
+  return stage;
 }
 
 json calibration_json(const Calibration& c) {

@@ -88,10 +88,14 @@ struct KernelStage {
   std::array<bool, kNumParams> hold{};
   double skin = -1;   // m, the stage's neighbour skin; < 0: CostFunction::set_default_skin
   int restarts = -1;  // the stage's CalibrateOptions::restarts; < 0 keeps the caller's
+  // Whether the stage uses the cost's plane kernel or plane smear (CostOptions). The coarse
+  // stages do not: their wide kernels would find the normals on a blurred cloud.
+  bool planes = true;
 };
 
 // The default coarse stages in front of a search with kernel sigma and radius (0: derived):
-// 4x and 2x wider kernels on every 8th and 4th return, z held, each stopped at a coarser tolerance
+// 4x and 2x wider kernels on every 8th and 4th return, z held, isotropic (KernelStage::planes),
+// each stopped at a coarser tolerance
 // (1 mm, 0.1 deg, 0.05 % at the default steps) and without restarts, since the next stage refines
 // it (the restarts there cost 18 % of the study's evaluations, and every 4th and 2nd return 45 %
 // more time, for no accuracy beyond the search's spread: bench/RESULTS.md).

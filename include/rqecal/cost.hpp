@@ -65,9 +65,6 @@ struct CostOptions {
   // wall, which biased the room's pitch and z (docs/cost.md, "The plane kernel"). Not with pose
   // or range covariances, nor with plane_smear. Off here; calibrate's "auto" turns it on.
   bool plane_kernel = false;
-  // Research: calibrate_coarse_to_fine smears (or uses the plane kernel) in its coarse stages
-  // too, not only in the last.
-  bool plane_smear_coarse = false;
   // The plane kernel (or the smear) only for points whose partners lie on a plane: the least
   // principal variance at most this fraction of the middle one (posts, edges and corners keep
   // the isotropic kernel). 1: wherever they do not lie on a line, which cost the independent
