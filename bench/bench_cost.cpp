@@ -121,6 +121,9 @@ void BM_Rebuild_OpenClGrid_Sparse(benchmark::State& s) {
 void BM_Reuse_OpenClGrid_Calibrate(benchmark::State& s) {
   run(s, "opencl", true, skin_of(s, Setup::kCalibrate), Setup::kCalibrate);
 }
+void BM_Reuse_OpenClGrid_CalibratePlane(benchmark::State& s) {
+  run(s, "opencl", true, skin_of(s, Setup::kCalibrate), Setup::kCalibratePlane);
+}
 void BM_Rebuild_OpenClGrid_Calibrate(benchmark::State& s) {
   run(s, "opencl", true, skin_of(s, Setup::kCalibrate), Setup::kCalibrate, true);
 }
@@ -196,6 +199,7 @@ const bool kSkinBenchmarksRegistered = [] {
        {Entry{"BM_Reuse_OpenClGrid_Sparse", BM_Reuse_OpenClGrid_Sparse, 26},
         Entry{"BM_Rebuild_OpenClGrid_Sparse", BM_Rebuild_OpenClGrid_Sparse, 26},
         Entry{"BM_Reuse_OpenClGrid_Calibrate", BM_Reuse_OpenClGrid_Calibrate, 10},
+        Entry{"BM_Reuse_OpenClGrid_CalibratePlane", BM_Reuse_OpenClGrid_CalibratePlane, 10},
         Entry{"BM_Rebuild_OpenClGrid_Calibrate", BM_Rebuild_OpenClGrid_Calibrate, 10}}) {
     benchmark::RegisterBenchmark(e.name, e.fn)
         ->ArgsProduct({{e.seconds}, {0, 10, 25}})

@@ -73,6 +73,7 @@ void project(const LidarLog& log, const Trajectory& trajectory, const Calibratio
   const bool has_covariance = !Q.isZero(0);
   const double range_var = range_sigma * range_sigma;
   cloud->zero_covariance = !has_covariance && !(range_var > 0);
+  cloud->cov_tag = 0;
 
   const Eigen::Matrix3d R_C_L = calib.R_C_L();
   const Eigen::Vector3d t_C_L = calib.t_C_L();

@@ -1,6 +1,7 @@
 #include "rqecal/cost.hpp"
 
 #include <Eigen/Eigenvalues>
+#include <atomic>
 #include <chrono>
 #include <cmath>
 
@@ -170,6 +171,8 @@ void CostFunction::estimate_planes() {
   const double s2 = options_.plane_smear * options_.plane_smear;
   const Eigen::Matrix3d I = Eigen::Matrix3d::Identity();
   plane_cov_.resize(surfaces.size());
+  static std::atomic<std::uint64_t> tags{0};  // unique in the process: backends may be shared
+  plane_cov_tag_ = ++tags;
   for (std::size_t i = 0; i < surfaces.size(); ++i) {
     const Eigen::Vector3d& n = surfaces[i].normal;
     const double a = surfaces[i].weight;
@@ -197,6 +200,7 @@ CostEvaluation CostFunction::evaluate(const Calibration& calib) {
     }
     if (options_.plane_kernel) {
       cloud_.cov = plane_cov_;
+      cloud_.cov_tag = plane_cov_tag_;
     } else {
       for (std::size_t i = 0; i < cloud_.size(); ++i) {
         for (int k = 0; k < 6; ++k) cloud_.cov[i][k] += plane_cov_[i][k];

@@ -588,6 +588,59 @@ TEST(OpenCl, DeviceGridWithSkinIsExactWhileKept) {
   EXPECT_TRUE(backend->grid_sum(cloud, params).searched);
 }
 
+// A tagged metric (WorldCloud::cov_tag) is gathered and uploaded once while the grid is kept: the
+// sums are those of a backend that sees the cloud afresh, after the points move, after a new
+// metric under a new tag, after a pair list's upload in between, and after a rebuild.
+TEST(OpenCl, DeviceGridHoldsTaggedCovariances) {
+  const double r = 0.2, skin = 0.04;
+  WorldCloud cloud = random_cloud(3000, false, 23);
+  for (auto& p : cloud.p_G) p = 3.0 * p;
+  std::mt19937 rng(8);
+  std::normal_distribution<double> g(0, 1);
+  const auto metric = [&](WorldCloud* c, std::uint64_t tag) {
+    for (std::size_t i = 0; i < c->size(); ++i) {
+      const Eigen::Vector3d n = 0.9 * Eigen::Vector3d(g(rng), g(rng), g(rng)).normalized();
+      c->cov[i] = i % 3 == 0 ? SymMat3{0, 0, 0, 1, 0, 0} : SymMat3{n.x(), n.y(), n.z(), 0.19, 0, 0};
+    }
+    c->zero_covariance = false;
+    c->cov_tag = tag;
+  };
+  metric(&cloud, 1);
+  const WorldCloud built = cloud;
+  for (const bool per_point : {false, true}) {
+    SCOPED_TRACE(testing::Message() << "per point " << per_point);
+    auto backend = make_opencl_backend();
+    KernelParams params{r, 0.04, 2, true, per_point};
+    params.partner_floor = 1;
+    params.metric = true;
+    params.skin = skin;
+    const auto afresh = [&](const WorldCloud& c) {
+      return make_opencl_backend()->grid_sum(c, params).pair_sum;
+    };
+    const double first = backend->grid_sum(cloud, params).pair_sum;
+    EXPECT_EQ(first, afresh(cloud));
+    for (std::size_t i = 0; i < cloud.size(); ++i) {
+      cloud.p_G[i] =
+          built.p_G[i] + 0.4 * skin * Eigen::Vector3d(g(rng), g(rng), g(rng)).normalized();
+    }
+    const KernelSums moved = backend->grid_sum(cloud, params);  // the metric held
+    EXPECT_FALSE(moved.searched);
+    EXPECT_NE(moved.pair_sum, first);
+    EXPECT_EQ(moved.pair_sum, afresh(cloud));
+    metric(&cloud, 2);
+    EXPECT_EQ(backend->grid_sum(cloud, params).pair_sum, afresh(cloud));
+    PairList pairs;
+    radius_pairs(cloud.p_G, r, &pairs);
+    backend->sum(cloud, pairs, params);  // the device's covariances in point order
+    EXPECT_EQ(backend->grid_sum(cloud, params).pair_sum, afresh(cloud));
+    cloud.p_G[17] += Eigen::Vector3d(skin, 0, 0);  // a new grid, the same tag
+    const KernelSums rebuilt = backend->grid_sum(cloud, params);
+    EXPECT_TRUE(rebuilt.searched);
+    EXPECT_EQ(rebuilt.pair_sum, afresh(cloud));
+    cloud = built;
+  }
+}
+
 // The device's sums are exact, so their bits do not depend on the order of the terms: the points
 // shuffled, a grid kept with a skin against one built afresh, a pair list in reverse.
 TEST(OpenCl, SumsAreTheSameBitsInAnyOrder) {

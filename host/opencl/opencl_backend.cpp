@@ -194,6 +194,7 @@ struct CellGrid {
   int reach = 1;          // cells of edge (radius + skin) / reach; partners lie within reach cells
   int next_reach = 1;     // what the next build should use, from this one's crowding
   bool isotropic = true;  // every covariance is zero: the kernel needs no cov buffer
+  std::uint64_t cov_tag = 0;  // the WorldCloud::cov_tag cov was gathered from (0: none held)
   double built_radius = 0, built_skin = 0;  // what the last build was for
   SkinAnchor built_at;                      // and where the points were then
 
@@ -260,6 +261,7 @@ struct CellGrid {
     cell_keys.clear();
     cell_start.clear();
     point_cell.resize(cloud.size());
+    cov_tag = 0;  // a new order
     refresh(cloud);
     if (skin > 0) {
       x0.assign(p.begin(), p.begin() + static_cast<std::ptrdiff_t>(stride));
@@ -281,11 +283,16 @@ struct CellGrid {
     build_groups();
   }
 
-  // The points' current coordinates and covariances in the cell order of the last build.
-  void refresh(const WorldCloud& cloud) {
-    isotropic = cloud.zero_covariance ||
-                std::all_of(cloud.cov.begin(), cloud.cov.end(),
-                            [](const SymMat3& c) { return c == SymMat3{0, 0, 0, 0, 0, 0}; });
+  // The points' current coordinates and covariances in the cell order of the last build; the
+  // covariances only when their tag says they may have changed. Returns whether they were.
+  bool refresh(const WorldCloud& cloud) {
+    const bool gather_cov = cloud.cov_tag == 0 || cloud.cov_tag != cov_tag;
+    if (gather_cov) {
+      isotropic = cloud.zero_covariance ||
+                  std::all_of(cloud.cov.begin(), cloud.cov.end(),
+                              [](const SymMat3& c) { return c == SymMat3{0, 0, 0, 0, 0, 0}; });
+      cov_tag = cloud.cov_tag;
+    }
     // Only the points are written below; the padding after each block stays zero.
     const auto resize_zeroed = [](std::vector<double>* v, std::size_t size) {
       if (v->size() != size) v->assign(size, 0.0);
@@ -297,11 +304,12 @@ struct CellGrid {
                     for (std::size_t n = begin; n < end; ++n) {
                       const std::uint32_t i = order[n].point;
                       for (int a = 0; a < 3; ++a) p[a * stride + n] = cloud.p_G[i][a];
-                      if (!isotropic) {
+                      if (gather_cov && !isotropic) {
                         for (int a = 0; a < 6; ++a) cov[a * stride + n] = cloud.cov[i][a];
                       }
                     }
                   });
+    return gather_cov;
   }
 
   // On crowded clouds cells of r / 2 (25 rows of 5 cells) test fewer candidates than cells of r
@@ -504,8 +512,9 @@ class OpenClBackend final : public CostBackend {
     if (cloud.size() == 0) return sums;
     try {
       const bool reuse = grid_.reusable(cloud, params.radius, params.skin);
+      bool new_cov = true;
       if (reuse) {
-        grid_.refresh(cloud);
+        new_cov = grid_.refresh(cloud);
       } else {
         grid_.build(cloud, params.radius, std::max(params.skin, 0.0),
                     cell_reach_ > 0 ? cell_reach_ : grid_.next_reach);
@@ -515,11 +524,13 @@ class OpenClBackend final : public CostBackend {
       write(&points_, &points_capacity_, grid_.p.data(), grid_.p.size() * sizeof(double));
       if (grid_.isotropic) {  // the kernel never reads it; it only needs a buffer to bind
         reserve(&covariances_, &covariances_capacity_, 64, CL_MEM_READ_ONLY);
-      } else {
+        device_cov_tag_ = 0;
+      } else if (new_cov || grid_.cov_tag == 0 || device_cov_tag_ != grid_.cov_tag) {
         write(&covariances_, &covariances_capacity_, grid_.cov.data(),
               grid_.cov.size() * sizeof(double));
+        device_cov_tag_ = grid_.cov_tag;
       }
-      if (!reuse) {  // the grid's structure stays on the device while it is reused
+      if (!reuse || !grid_on_device_) {  // the structure stays on the device while reused
         write(&scans_, &scans_capacity_, grid_.scan.data(), grid_.scan.size() * sizeof(cl_uint));
         write(&cell_keys_, &cell_keys_capacity_, grid_.cell_keys.data(),
               grid_.cell_keys.size() * sizeof(cl_ulong));
@@ -531,6 +542,7 @@ class OpenClBackend final : public CostBackend {
         if (!grid_.x0.empty()) {
           write(&x0_, &x0_capacity_, grid_.x0.data(), grid_.x0.size() * sizeof(double));
         }
+        grid_on_device_ = true;
       }
       const cl::Buffer& x0 = grid_.x0.empty() ? points_ : x0_;  // no skin: x0 is p's x block
       cl::Kernel& k = params.per_point ? grid_point_sums_kernel_ : grid_kernel_;
@@ -651,6 +663,8 @@ class OpenClBackend final : public CostBackend {
     const std::size_t cov_bytes = cloud.size() * 6 * sizeof(double);
     write(&points_, &points_capacity_, cloud.p_G.front().data(), point_bytes);
     write(&covariances_, &covariances_capacity_, cloud.cov.front().data(), cov_bytes);
+    device_cov_tag_ = 0;      // in point order, not the grid's
+    grid_on_device_ = false;  // scans_ too
     write(&scans_, &scans_capacity_, cloud.scan.data(), cloud.size() * sizeof(cl_uint));
     // Pair lists change only when the neighbour search runs again.
     const std::size_t pair_bytes = candidates.size() * sizeof(cl_uint);
@@ -824,6 +838,8 @@ class OpenClBackend final : public CostBackend {
   std::size_t scans_capacity_ = 0, cell_keys_capacity_ = 0, point_cell_capacity_ = 0,
               partial_self_capacity_ = 0, partial_self_counts_capacity_ = 0;
   CellGrid grid_;
+  std::uint64_t device_cov_tag_ = 0;  // the grid's cov_tag that covariances_ holds (0: none)
+  bool grid_on_device_ = false;       // the grid's structure buffers hold grid_'s
   std::size_t points_capacity_ = 0, covariances_capacity_ = 0, first_capacity_ = 0,
               second_capacity_ = 0, partial_fixed_capacity_ = 0, partial_counts_capacity_ = 0;
   const PairList* uploaded_list_ = nullptr;

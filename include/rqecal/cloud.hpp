@@ -37,6 +37,10 @@ struct WorldCloud {
   // Set by project() when it wrote every covariance as zero (no pose or range noise); false says
   // nothing, and a reader that needs to know scans cov.
   bool zero_covariance = false;
+  // Nonzero: cov holds the same values at every evaluation with this tag (the plane kernel's
+  // metric, constant for a stage), so a backend may keep what it derived from it. 0, as
+  // project() leaves it: cov may have changed.
+  std::uint64_t cov_tag = 0;
 
   std::size_t size() const { return p_G.size(); }
   // Throws rqecal::Error unless p_G, cov and scan have the same length.

@@ -145,6 +145,7 @@ class CostFunction {
   std::size_t neighbour_searches_ = 0;
   // Held for a stage: each point's metric (plane_kernel) or its smear, added to its covariance.
   std::vector<SymMat3> plane_cov_;
+  std::uint64_t plane_cov_tag_ = 0;      // WorldCloud::cov_tag of the plane kernel's metric
   std::uint32_t planes_first_scan_ = 0;  // the scan of the first point they were found for
 };
 
