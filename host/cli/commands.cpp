@@ -352,6 +352,7 @@ void add_calibrate_command(CLI::App& app) {
   flags->add(cmd);
   struct Args {
     std::string init, estimate = "scale", fix, out, schedule = "auto", correct_poses = "auto";
+    std::string coarse_kernel = "isotropic";
     CalibrateOptions options;
     double max_rotation_deg = 20, step_rotation_deg = 2, time_offset = 0, skin = -1;
     bool quiet = false;
@@ -413,6 +414,11 @@ void add_calibrate_command(CLI::App& app) {
                   "and 2x --sigma on every 8th and 4th of the returns --thin leaves; none: "
                   "--sigma only")
       ->capture_default_str();
+  cmd->add_option("--coarse-kernel", a->coarse_kernel,
+                  "The coarse stages' kernel: isotropic, or plane where --kernel gives the last "
+                  "stage the plane kernel (its normals found anew at each stage)")
+      ->check(CLI::IsMember({"isotropic", "plane"}))
+      ->capture_default_str();
   cmd->add_option(
          "--correct-poses", a->correct_poses,
          "Rounds of slow pose-noise correction after the search: the pose rotations are "
@@ -453,6 +459,7 @@ void add_calibrate_command(CLI::App& app) {
     } else if (a->schedule != "none" && !a->schedule.empty()) {
       for (const std::string& item : split_list(a->schedule)) stages.push_back(parse_stage(item));
     }
+    for (KernelStage& stage : stages) stage.planes = a->coarse_kernel == "plane";
     const CostOptions cost_options = flags->cost_options();
     int correction_rounds = flags->smooth_poses > 0 ? kDefaultPoseCorrectionRounds : 0;
     if (a->correct_poses != "auto") {
