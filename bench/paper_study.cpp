@@ -182,6 +182,9 @@ int main(int argc, char** argv) {
       ->capture_default_str();
   app.add_flag("--correction-project", correction.project_out_calibration,
                "Research: take out of the pose correction what the calibration could explain");
+  app.add_flag(
+      "--correction-plane-kernel", correction.plane_kernel,
+      "Research: the pose correction's cost uses the plane kernel where the search's does");
   app.add_option("--correction-gap", correction.min_scan_gap,
                  "Research: the scan gap of the pose correction's pairs (0: the cost's)")
       ->capture_default_str();

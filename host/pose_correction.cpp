@@ -12,6 +12,7 @@
 #include "rqecal/error.hpp"
 #include "rqecal/geometry.hpp"
 #include "rqecal/neighbours.hpp"
+#include "rqecal/planes.hpp"
 
 namespace rqecal {
 
@@ -118,6 +119,7 @@ class PoseCorrectionObjective::Impl {
         gap_(cost_options.min_scan_gap),
         sigma_(cost_options.sigma),
         floor_(cost_options.partner_floor),
+        plane_kernel_(cost_options.plane_kernel),
         nodes_(std::move(nodes)),
         prior_std_(prior_std),
         position_prior_std_(position_prior_std),
@@ -127,6 +129,8 @@ class PoseCorrectionObjective::Impl {
     radius_ = cost_options.radius > 0 ? cost_options.radius
                                       : cost_options.radius_stddevs * std::sqrt(2.0) * sigma_;
     skin_ = 0.25 * radius_;
+    planes_.flatness = cost_options.plane_flatness;
+    planes_.softness = cost_options.plane_softness;
   }
 
   // u: three rotation coordinates per node, then position_axes_ position ones per node, then
@@ -166,6 +170,7 @@ class PoseCorrectionObjective::Impl {
     const Calibration calib = calibration(u);
     const Trajectory corrected = c.apply(trajectory_);
     project(log_, corrected, calib, Matrix6d::Zero(), &cloud_);
+    if (plane_kernel_ && across_.empty()) find_planes();
     if (!anchor_.holds(cloud_, skin_)) search_pairs();
     std::size_t points = 0;
     const double cost = point_mean(grad ? &point_gradient_ : nullptr, &points);
@@ -270,10 +275,29 @@ class PoseCorrectionObjective::Impl {
     anchor_.set(cloud_, skin_);
   }
 
+  // The plane kernel's metric a n n^T + (1 - a) I of each point as (sqrt(a) n, 1 - a), from the
+  // cloud as it is (the first evaluation's), held in the world (CostFunction's).
+  void find_planes() {
+    const std::vector<SurfaceNormal> surfaces = plane_normals(cloud_.p_G, radius_, planes_);
+    across_.resize(surfaces.size());
+    along_.resize(surfaces.size());
+    for (std::size_t i = 0; i < surfaces.size(); ++i) {
+      across_[i] = std::sqrt(surfaces[i].weight) * surfaces[i].normal;
+      along_[i] = 1 - surfaces[i].weight;
+    }
+  }
+
+  // (M_i + M_j) d, whose product with d replaces 2 d^2 in the plane kernel's exponent.
+  Eigen::Vector3d metric_times(std::uint32_t i, std::uint32_t j, const Eigen::Vector3d& d) const {
+    return across_[i] * across_[i].dot(d) + across_[j] * across_[j].dot(d) +
+           (along_[i] + along_[j]) * d;
+  }
+
   // The point-mean cost with taper over the kept pairs, and dC/dp_i when asked:
   //   C = -M / U,  M = sum_i A_i / (B_i + F),  U = sum_i B_i / (B_i + F)  (points with B_i > 0),
   //   A_i = sum_j w_ij N_ij,  B_i = sum_j w_ij,  F the partner floor (0: U counts the points),
-  //   w = (1 - d^2/r^2)^2,  N = (4 pi sigma^2)^(-3/2) exp(-d^2 / (4 sigma^2)).
+  //   w = (1 - d^2/r^2)^2,  N = (4 pi sigma^2)^(-3/2) exp(-d^2 / (4 sigma^2)), or with the plane
+  //   kernel exp(-d^T (M_i + M_j) d / (8 sigma^2)).
   double point_mean(std::vector<Eigen::Vector3d>* grad, std::size_t* points) {
     const std::size_t n = cloud_.size();
     const double r2 = radius_ * radius_;
@@ -291,9 +315,11 @@ class PoseCorrectionObjective::Impl {
       std::vector<double>& B = B_[h];
       for (std::size_t e = begin; e < end; ++e) {
         const std::uint32_t i = pairs_.first[e], j = pairs_.second[e];
-        const double d2 = (cloud_.p_G[i] - cloud_.p_G[j]).squaredNorm();
+        const Eigen::Vector3d d = cloud_.p_G[i] - cloud_.p_G[j];
+        const double d2 = d.squaredNorm();
         if (d2 > r2) continue;
-        const double q = 1 - d2 / r2, w = q * q, wN = w * norm * std::exp(-d2 * inv4s2);
+        const double exponent = plane_kernel_ ? 0.5 * d.dot(metric_times(i, j, d)) : d2;
+        const double q = 1 - d2 / r2, w = q * q, wN = w * norm * std::exp(-exponent * inv4s2);
         A[i] += wN;
         B[i] += w;
         A[j] += wN;
@@ -329,9 +355,11 @@ class PoseCorrectionObjective::Impl {
           const Eigen::Vector3d d = cloud_.p_G[i] - cloud_.p_G[j];
           const double d2 = d.squaredNorm();
           if (d2 > r2) continue;
-          const double q = 1 - d2 / r2, w = q * q, N = norm * std::exp(-d2 * inv4s2);
-          const Eigen::Vector3d dw = (-4 * q / r2) * d;                   // d w / d d
-          const Eigen::Vector3d dwN = N * dw - (w * N * 2 * inv4s2) * d;  // d (w N) / d d
+          const Eigen::Vector3d Md = plane_kernel_ ? metric_times(i, j, d) : Eigen::Vector3d(2 * d);
+          const double exponent = plane_kernel_ ? 0.5 * d.dot(Md) : d2;
+          const double q = 1 - d2 / r2, w = q * q, N = norm * std::exp(-exponent * inv4s2);
+          const Eigen::Vector3d dw = (-4 * q / r2) * d;                // d w / d d
+          const Eigen::Vector3d dwN = N * dw - (w * N * inv4s2) * Md;  // d (w N) / d d
           const Eigen::Vector3d gi =
               -((dwN - mean[i] * dw) / weight[i] + (dwN - mean[j] * dw) / weight[j] -
                 C * floor_ * (1 / (weight[i] * weight[i]) + 1 / (weight[j] * weight[j])) * dw) /
@@ -354,6 +382,10 @@ class PoseCorrectionObjective::Impl {
   Calibration calib_;
   std::uint32_t gap_;
   double sigma_, floor_, radius_ = 0, skin_ = 0;
+  bool plane_kernel_;
+  PlaneOptions planes_;
+  std::vector<Eigen::Vector3d> across_;  // the plane kernel's metric per point (find_planes)
+  std::vector<double> along_;
   PoseCorrection nodes_;
   double prior_std_;
   double position_prior_std_;
@@ -523,6 +555,7 @@ PoseCorrectionReport estimate_pose_correction(const LidarLog& log, const Traject
   const LidarLog thinned = options.stride > 1 ? log.thinned(options.stride) : LidarLog{};
   CostOptions correction_cost = cost_options;
   if (options.min_scan_gap > 0) correction_cost.min_scan_gap = options.min_scan_gap;
+  correction_cost.plane_kernel = cost_options.plane_kernel && options.plane_kernel;
   PoseCorrectionObjective objective(options.stride > 1 ? thinned : log, trajectory, calib,
                                     correction_cost, nodes, report.prior_std, options.data_weight,
                                     report.position_prior_std, options.position_axes,

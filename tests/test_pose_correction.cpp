@@ -72,21 +72,23 @@ TEST(PoseCorrection, GradientMatchesCentralDifferences) {
   const Trajectory poses = smooth_trajectory(sim.trajectory(), 0.2);
   const PoseCorrection nodes = PoseCorrection::zero_over(poses, 0.25);
   // Rotations alone, then with positions on three and on two axes (1 cm prior per node), then
-  // with the calibration free too; without and with the partner floor.
+  // with the calibration free too; without and with the partner floor; the plane kernel (its
+  // normals found at the first evaluation, with a ramp of flatness so that some blend).
   struct Case {
     double position_std;
     int axes;
     bool joint;
     double floor;
+    bool planes = false;
   };
-  for (const auto& [position_std, axes, joint, floor] : {Case{0.0, 3, false, 0.0},
-                                                         {0.01, 3, false, 0.0},
-                                                         {0.01, 2, false, 0.0},
-                                                         {0.01, 3, true, 0.0},
-                                                         {0.0, 3, false, 1.0},
-                                                         {0.01, 3, true, 1.0}}) {
+  for (const auto& [position_std, axes, joint, floor, planes] :
+       {Case{0.0, 3, false, 0.0}, Case{0.01, 3, false, 0.0}, Case{0.01, 2, false, 0.0},
+        Case{0.01, 3, true, 0.0}, Case{0.0, 3, false, 1.0}, Case{0.01, 3, true, 1.0},
+        Case{0.01, 3, true, 1.0, true}}) {
     CostOptions cost = point_mean();
     cost.partner_floor = floor;
+    cost.plane_kernel = planes;
+    cost.plane_softness = 2;
     PoseCorrectionObjective objective(log, poses, sim.truth, cost, nodes, deg2rad(0.2), 0.03,
                                       position_std, axes, joint);
     std::mt19937 rng(7);
@@ -119,7 +121,8 @@ TEST(PoseCorrection, GradientMatchesCentralDifferences) {
       }
       EXPECT_NEAR(grad[k], numeric, 1e-5 * std::abs(numeric) + 1e-5)
           << "coordinate " << k << " of " << u.size() << ", position std " << position_std << ", "
-          << axes << " axes" << (joint ? ", calibration free" : "") << ", floor " << floor;
+          << axes << " axes" << (joint ? ", calibration free" : "") << ", floor " << floor
+          << (planes ? ", plane kernel" : "");
     }
     EXPECT_LE(jumps, 2) << "stencils across a jump";
   }

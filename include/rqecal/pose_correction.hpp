@@ -50,6 +50,10 @@ struct PoseCorrectionOptions {
   // extrinsic's and which the noise's; the search after the correction starts from that
   // calibration.
   bool joint_calibration = false;
+  // Research: the correction's cost uses the plane kernel where the search's does
+  // (CostOptions::plane_kernel; normals found at the correction's start and held); false: the
+  // isotropic kernel always.
+  bool plane_kernel = false;
   // Research: the scan gap of the correction's pairs; 0: the cost's own.
   std::uint32_t min_scan_gap = 0;
   // The lidar points the correction uses: every stride-th of those the final search uses. 0
