@@ -162,12 +162,22 @@ KernelParams CostFunction::kernel_params() const {
   return p;
 }
 
-void CostFunction::estimate_planes() {
+PlaneOptions plane_options(const CostOptions& options) {
   PlaneOptions planes;
-  planes.flatness = options_.plane_flatness;
-  planes.softness = options_.plane_softness;
-  planes.max_tilt = options_.plane_max_tilt;
-  const std::vector<SurfaceNormal> surfaces = plane_normals(cloud_.p_G, radius_, planes);
+  planes.flatness = options.plane_flatness;
+  planes.softness = options.plane_softness;
+  planes.max_tilt = options.plane_max_tilt;
+  return planes;
+}
+
+SymMat3 plane_metric(const SurfaceNormal& surface) {
+  const Eigen::Vector3d v = std::sqrt(surface.weight) * surface.normal;
+  return {v.x(), v.y(), v.z(), 1 - surface.weight, 0, 0};
+}
+
+void CostFunction::estimate_planes() {
+  const std::vector<SurfaceNormal> surfaces =
+      plane_normals(cloud_.p_G, radius_, plane_options(options_));
   const double s2 = options_.plane_smear * options_.plane_smear;
   const Eigen::Matrix3d I = Eigen::Matrix3d::Identity();
   plane_cov_.resize(surfaces.size());
@@ -175,14 +185,9 @@ void CostFunction::estimate_planes() {
   plane_cov_tag_ = ++tags;
   for (std::size_t i = 0; i < surfaces.size(); ++i) {
     const Eigen::Vector3d& n = surfaces[i].normal;
-    const double a = surfaces[i].weight;
-    if (options_.plane_kernel) {
-      // The metric a n n^T + (1 - a) I as (sqrt(a) n, 1 - a) (KernelParams::metric).
-      const Eigen::Vector3d v = a == 1 ? n : std::sqrt(a) * n;
-      plane_cov_[i] = SymMat3{v.x(), v.y(), v.z(), 1 - a, 0, 0};
-    } else {
-      plane_cov_[i] = to_sym(a * s2 * (I - n * n.transpose()));
-    }
+    plane_cov_[i] = options_.plane_kernel
+                        ? plane_metric(surfaces[i])
+                        : to_sym(surfaces[i].weight * s2 * (I - n * n.transpose()));
   }
 }
 

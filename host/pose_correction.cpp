@@ -129,8 +129,7 @@ class PoseCorrectionObjective::Impl {
     radius_ = cost_options.radius > 0 ? cost_options.radius
                                       : cost_options.radius_stddevs * std::sqrt(2.0) * sigma_;
     skin_ = 0.25 * radius_;
-    planes_.flatness = cost_options.plane_flatness;
-    planes_.softness = cost_options.plane_softness;
+    planes_ = plane_options(cost_options);
   }
 
   // u: three rotation coordinates per node, then position_axes_ position ones per node, then
@@ -170,7 +169,7 @@ class PoseCorrectionObjective::Impl {
     const Calibration calib = calibration(u);
     const Trajectory corrected = c.apply(trajectory_);
     project(log_, corrected, calib, Matrix6d::Zero(), &cloud_);
-    if (plane_kernel_ && across_.empty()) find_planes();
+    if (plane_kernel_ && metric_.empty()) find_planes();
     if (!anchor_.holds(cloud_, skin_)) search_pairs();
     std::size_t points = 0;
     const double cost = point_mean(grad ? &point_gradient_ : nullptr, &points);
@@ -275,22 +274,21 @@ class PoseCorrectionObjective::Impl {
     anchor_.set(cloud_, skin_);
   }
 
-  // The plane kernel's metric a n n^T + (1 - a) I of each point as (sqrt(a) n, 1 - a), from the
-  // cloud as it is (the first evaluation's), held in the world (CostFunction's).
+  // The plane kernel's metric of each point, from the cloud as it is (the first evaluation's),
+  // held in the world (as CostFunction's).
   void find_planes() {
     const std::vector<SurfaceNormal> surfaces = plane_normals(cloud_.p_G, radius_, planes_);
-    across_.resize(surfaces.size());
-    along_.resize(surfaces.size());
-    for (std::size_t i = 0; i < surfaces.size(); ++i) {
-      across_[i] = std::sqrt(surfaces[i].weight) * surfaces[i].normal;
-      along_[i] = 1 - surfaces[i].weight;
-    }
+    metric_.resize(surfaces.size());
+    for (std::size_t i = 0; i < surfaces.size(); ++i) metric_[i] = plane_metric(surfaces[i]);
   }
 
-  // (M_i + M_j) d, whose product with d replaces 2 d^2 in the plane kernel's exponent.
+  // (M_i + M_j) d, whose product with d replaces 2 d^2 in the plane kernel's exponent; M as
+  // plane_metric holds it, (v, w): v v^T + w I.
   Eigen::Vector3d metric_times(std::uint32_t i, std::uint32_t j, const Eigen::Vector3d& d) const {
-    return across_[i] * across_[i].dot(d) + across_[j] * across_[j].dot(d) +
-           (along_[i] + along_[j]) * d;
+    const SymMat3& a = metric_[i];
+    const SymMat3& b = metric_[j];
+    const Eigen::Vector3d va(a[0], a[1], a[2]), vb(b[0], b[1], b[2]);
+    return va * va.dot(d) + vb * vb.dot(d) + (a[3] + b[3]) * d;
   }
 
   // The point-mean cost with taper over the kept pairs, and dC/dp_i when asked:
@@ -384,8 +382,7 @@ class PoseCorrectionObjective::Impl {
   double sigma_, floor_, radius_ = 0, skin_ = 0;
   bool plane_kernel_;
   PlaneOptions planes_;
-  std::vector<Eigen::Vector3d> across_;  // the plane kernel's metric per point (find_planes)
-  std::vector<double> along_;
+  std::vector<SymMat3> metric_;  // the plane kernel's, per point (find_planes)
   PoseCorrection nodes_;
   double prior_std_;
   double position_prior_std_;

@@ -17,6 +17,7 @@
 #include "rqecal/calibration.hpp"
 #include "rqecal/cloud.hpp"
 #include "rqecal/lidar.hpp"
+#include "rqecal/planes.hpp"
 #include "rqecal/trajectory.hpp"
 
 namespace rqecal {
@@ -78,6 +79,12 @@ struct CostOptions {
   double plane_max_tilt = kPi / 2;
   bool IsValid(std::string* why) const;
 };
+
+// The normals' options that `options` gives (flatness, softness, tilt).
+PlaneOptions plane_options(const CostOptions& options);
+// The plane kernel's metric a n n^T + (1 - a) I of one surface as the covariance slots hold it
+// (KernelParams::metric): (sqrt(a) n, 1 - a, 0, 0).
+SymMat3 plane_metric(const SurfaceNormal& surface);
 
 struct CostEvaluation {
   std::size_t points = 0;
