@@ -255,7 +255,7 @@ TEST(Cli, CalibrateIgnoresTheWorldFrameAndTheClock) {
     const CliRun r = run("calibrate --quiet" + input + init + flags + " --out " + out);
     EXPECT_EQ(r.code, 0) << r.output;
     std::ifstream f(out);
-    return nlohmann::json::parse(f)["calibration"];
+    return nlohmann::json::parse(f);
   };
   // {kernel flags, mm, degrees, scale}. The isotropic kernel: the same answer to rounding (before
   // the partner floor z was 26 mm and pitch 0.055 deg apart). The plane kernel's normals are
@@ -263,13 +263,16 @@ TEST(Cli, CalibrateIgnoresTheWorldFrameAndTheClock) {
   // by far less than its error: 0.87 mm and 0.033 deg apart here (docs/cost.md, "The plane
   // kernel").
   const struct {
-    const char* flags;
+    const char *flags, *name;
     double mm, deg, scale;
-  } kernels[] = {{" --kernel isotropic", 0.5, 0.01, 1e-4}, {"", 2, 0.06, 2e-4}};
+  } kernels[] = {{" --kernel isotropic", "isotropic", 0.5, 0.01, 1e-4},
+                 {"", "plane", 2, 0.06, 2e-4}};
   for (const auto& kernel : kernels) {
     SCOPED_TRACE(kernel.flags);
-    const nlohmann::json ca = calibrate(as_bundled, kernel.flags),
-                         cb = calibrate(moved, kernel.flags);
+    const nlohmann::json a = calibrate(as_bundled, kernel.flags);
+    EXPECT_EQ(a["kernel"], kernel.name);
+    EXPECT_EQ(a["coarse_kernel"], "isotropic");
+    const nlohmann::json ca = a["calibration"], cb = calibrate(moved, kernel.flags)["calibration"];
     for (const char* k : {"x", "y", "z"}) {
       EXPECT_NEAR(ca[k].get<double>(), cb[k].get<double>(), kernel.mm * 1e-3) << k;
     }
