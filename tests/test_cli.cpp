@@ -210,6 +210,14 @@ TEST(Cli, UnknownOptionsAndNamesAreRejected) {
     EXPECT_NE(r.output.find("--correct-poses: expected auto or a whole number"), std::string::npos)
         << rounds << ": " << r.output;
   }
+  for (const char* option : {"--coarse-kernel plain", "--kernel planar", "--plane-softness 0.5"}) {
+    r = run(base + option);
+    EXPECT_NE(r.code, 0) << option;
+    EXPECT_LT(r.code, 128) << "crashed: " << r.output;
+    EXPECT_NE(r.output.find(std::string(option).substr(0, std::string(option).find(' '))),
+              std::string::npos)
+        << option << ": " << r.output;
+  }
   r = run("frobnicate");
   EXPECT_NE(r.code, 0);
 }

@@ -185,7 +185,13 @@ struct CostFlags {
                     "Research: ramp the flatness test from --plane-flatness / this to "
                     "--plane-flatness x this, blending the plane kernel into the isotropic one "
                     "(1: a step)")
-        ->check(CLI::Range(1.0, 1e6))
+        ->check(CLI::Validator(
+            [](std::string& v) {
+              double x = 0;
+              return parse_finite(v, &x) && x >= 1 ? std::string()
+                                                   : "expected a number of at least 1, got " + v;
+            },
+            ""))
         ->capture_default_str();
     cmd->add_option("--plane-max-tilt-deg", plane_max_tilt_deg,
                     "Research: --plane-smear only where the normal is within this many degrees "
