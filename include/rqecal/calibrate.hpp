@@ -95,10 +95,10 @@ struct KernelStage {
 
 // The default coarse stages in front of a search with kernel sigma and radius (0: derived):
 // 4x and 2x wider kernels on every 8th and 4th return, z held, isotropic (KernelStage::planes),
-// each stopped at a coarser tolerance
-// (1 mm, 0.1 deg, 0.05 % at the default steps) and without restarts, since the next stage refines
-// it (the restarts there cost 18 % of the study's evaluations, and every 4th and 2nd return 45 %
-// more time, for no accuracy beyond the search's spread: bench/RESULTS.md).
+// each stopped at a coarser tolerance (1 mm, 0.1 deg, 0.05 % at the default steps) and without
+// restarts, since the next stage refines it (the restarts there cost 18 % of the study's
+// evaluations, and every 4th and 2nd return 45 % more time, for no accuracy beyond the search's
+// spread: bench/RESULTS.md).
 std::vector<KernelStage> default_coarse_stages(double sigma, double radius);
 constexpr double kCoarseStageXtol = 0.05;  // their xtol, in initial steps
 
