@@ -58,7 +58,8 @@ CostOptions options_for(Setup setup) {
 }
 
 void run(benchmark::State& state, const std::string& backend, bool device_grid, double skin,
-         Setup setup = Setup::kPaper, bool move = false, int cell_reach = 0) {
+         Setup setup = Setup::kPaper, bool move = false, int cell_reach = 0,
+         bool grid_float = false) {
   const SimLog& sim = room_log(static_cast<int>(state.range(0)));
   const LidarLog log = sim.lidar_log();
   const Trajectory trajectory = sim.trajectory();
@@ -66,6 +67,7 @@ void run(benchmark::State& state, const std::string& backend, bool device_grid, 
   options.device_grid = device_grid;
   OpenClOptions opencl;
   opencl.grid_cell_reach = cell_reach;
+  opencl.grid_float = grid_float;
   CostFunction cost(log, trajectory, options, make_backend(backend, opencl));
   cost.set_skin(skin);
   CostEvaluation e = cost.evaluate(sim.truth);
@@ -103,6 +105,16 @@ void BM_Evaluate_OpenClGrid_CalibratePlane(benchmark::State& s) {
 void BM_Evaluate_OpenClGrid_Sparse(benchmark::State& s) {
   run(s, "opencl", true, 0, Setup::kSparse);
 }
+// The same in float (--precision float): the grid's pair maths in float, the sums still exact.
+void BM_Evaluate_OpenClGrid_Float(benchmark::State& s) {
+  run(s, "opencl", true, 0, Setup::kPaper, false, 0, true);
+}
+void BM_Evaluate_OpenClGrid_CalibratePlaneFloat(benchmark::State& s) {
+  run(s, "opencl", true, 0, Setup::kCalibratePlane, false, 0, true);
+}
+void BM_Evaluate_OpenClGrid_SparseFloat(benchmark::State& s) {
+  run(s, "opencl", true, 0, Setup::kSparse, false, 0, true);
+}
 // With a neighbour-list skin, at a fixed calibration: projection and pair sum only, as in the
 // late iterations of a search when no point has moved beyond half the skin.
 void BM_Reuse_Cpu(benchmark::State& s) { run(s, "cpu", false, 0.05); }
@@ -117,6 +129,12 @@ void BM_Reuse_OpenClGrid_Sparse(benchmark::State& s) {
 }
 void BM_Rebuild_OpenClGrid_Sparse(benchmark::State& s) {
   run(s, "opencl", true, skin_of(s, Setup::kSparse), Setup::kSparse, true);
+}
+void BM_Reuse_OpenClGrid_SparseFloat(benchmark::State& s) {
+  run(s, "opencl", true, skin_of(s, Setup::kSparse), Setup::kSparse, false, 0, true);
+}
+void BM_Rebuild_OpenClGrid_SparseFloat(benchmark::State& s) {
+  run(s, "opencl", true, skin_of(s, Setup::kSparse), Setup::kSparse, true, 0, true);
 }
 void BM_Reuse_OpenClGrid_Calibrate(benchmark::State& s) {
   run(s, "opencl", true, skin_of(s, Setup::kCalibrate), Setup::kCalibrate);
@@ -187,6 +205,20 @@ BENCHMARK(BM_Evaluate_OpenClGrid_CalibratePlane)
     ->Unit(benchmark::kMillisecond)
     ->UseRealTime();
 BENCHMARK(BM_Evaluate_OpenClGrid_Sparse)->Arg(26)->Unit(benchmark::kMillisecond)->UseRealTime();
+BENCHMARK(BM_Evaluate_OpenClGrid_Float)
+    ->Arg(2)
+    ->Arg(10)
+    ->Unit(benchmark::kMillisecond)
+    ->UseRealTime();
+BENCHMARK(BM_Evaluate_OpenClGrid_CalibratePlaneFloat)
+    ->Arg(2)
+    ->Arg(10)
+    ->Unit(benchmark::kMillisecond)
+    ->UseRealTime();
+BENCHMARK(BM_Evaluate_OpenClGrid_SparseFloat)
+    ->Arg(26)
+    ->Unit(benchmark::kMillisecond)
+    ->UseRealTime();
 // The device grid's skin benchmarks on their log (seconds), at skins of 0, 10 and 25 % of the
 // radius (Rebuild at 0 is the plain grid, moved every time).
 const bool kSkinBenchmarksRegistered = [] {
@@ -198,6 +230,8 @@ const bool kSkinBenchmarksRegistered = [] {
   for (const Entry& e :
        {Entry{"BM_Reuse_OpenClGrid_Sparse", BM_Reuse_OpenClGrid_Sparse, 26},
         Entry{"BM_Rebuild_OpenClGrid_Sparse", BM_Rebuild_OpenClGrid_Sparse, 26},
+        Entry{"BM_Reuse_OpenClGrid_SparseFloat", BM_Reuse_OpenClGrid_SparseFloat, 26},
+        Entry{"BM_Rebuild_OpenClGrid_SparseFloat", BM_Rebuild_OpenClGrid_SparseFloat, 26},
         Entry{"BM_Reuse_OpenClGrid_Calibrate", BM_Reuse_OpenClGrid_Calibrate, 10},
         Entry{"BM_Reuse_OpenClGrid_CalibratePlane", BM_Reuse_OpenClGrid_CalibratePlane, 10},
         Entry{"BM_Rebuild_OpenClGrid_Calibrate", BM_Rebuild_OpenClGrid_Calibrate, 10}}) {

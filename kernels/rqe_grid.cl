@@ -22,12 +22,52 @@ inline long key_z(const ulong key) { return (long)(key >> (2 * KEY_BITS)); }
 // on the 2 s point-mean row, bench/RESULTS.md).
 #define SHORT_ROW 64
 
+// The pair maths' type: double, or with GRID_FLOAT float (positions relative to the grid's corner,
+// so that a float's 24 bits resolve micrometres; the sums stay exact integers either way).
+#if GRID_FLOAT
+#define GREAL float
+#define GREALV XCAT(float, VW)
+#define MASK int
+#define MASKV XCAT(int, VW)
+#define TO_MASKV XCAT(convert_int, VW)
+#define exp_grid_v exp_nonpositive_fv
+#define gaussian_grid_v gaussian_of_s_fv
+#else
+#define GREAL REAL
+#define GREALV REALV
+#define MASK long
+#define MASKV XCAT(long, VW)
+#define TO_MASKV XCAT(convert_long, VW)
+#define exp_grid_v exp_nonpositive_v
+#define gaussian_grid_v gaussian_of_s_v
+#endif
+
+#if GRID_FLOAT
+// exp(x) for x <= 0 in float, as exp_nonpositive: arguments clamped at -87, the rounding by
+// 1.5 * 2^23, and the degree-7 Taylor polynomial (its error, 5e-9 relative, is below a float's
+// rounding).
+inline GREALV exp_nonpositive_fv(GREALV x) {
+  x = max(x, (GREALV)-87.0f);
+  const GREALV shifter = 12582912.0f;
+  const GREALV t = x * 1.44269504f + shifter;
+  const GREALV n = t - shifter;
+  const GREALV f = (x - n * 0.693145751953125f) - n * 1.428606765330187e-06f;
+  const GREALV f2 = f * f, f4 = f2 * f2;
+  const GREALV q =
+      ((1.0f + f) + f2 * (0.5f + f * (1.0f / 6.0f))) +
+      f4 * (((1.0f / 24.0f) + f * (1.0f / 120.0f)) + f2 * ((1.0f / 720.0f) + f * (1.0f / 5040.0f)));
+  return q * XCAT(as_float, VW)((XCAT(as_int, VW)(t) - XCAT(as_int, VW)(shifter) + 127) << 23);
+}
+DEFINE_GAUSSIAN_OF_S(gaussian_of_s_fv, GREALV, GREAL, exp_nonpositive_fv)
+#endif
+
 #define VLOAD XCAT(vload, VW)
 #define VSTORE XCAT(vstore, VW)
 #define LONGV XCAT(long, VW)
 #define INTV XCAT(int, VW)
 #define UINTV XCAT(uint, VW)
 #define TO_LONGV XCAT(convert_long, VW)
+#define TO_REALV XCAT(convert_double, VW)
 
 __constant int kLanes[16] = {0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15};
 
@@ -43,11 +83,11 @@ __constant int kLanes[16] = {0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 1
 #define FORM_METRIC 2
 
 typedef struct {
-  __global const REAL* p;
-  __global const REAL* cov;
+  __global const GREAL* p;
+  __global const GREAL* cov;
   __global const uint* scan;
   uint stride;
-  REAL r2, s2;
+  GREAL r2, s2;
   uint min_gap;
   int form, taper;
 } Points;
@@ -56,24 +96,24 @@ typedef struct {
 // (to_fixed_biased_v), the vector steps that added them, and the count.
 typedef struct {
   ULONGV sum, weight;
-  LONGV count;
+  MASKV count;
   ulong steps;
 } Lanes;
 
 // Adds VW pairs' terms to the lanes: squared distances d2, Gaussians g (peak units), mask ok.
 // *g_fixed and *w_fixed get the lanes' biased terms (masked lanes: the bias alone).
-inline void add_terms(const Points* pts, Lanes* acc, const REALV d2, const LONGV ok, REALV g,
+inline void add_terms(const Points* pts, Lanes* acc, const GREALV d2, const MASKV ok, GREALV g,
                       ULONGV* g_fixed, ULONGV* w_fixed) {
-  const REALV zero = 0;
+  const GREALV zero = 0;
   g = select(zero, g, ok);
   if (pts->taper) {
-    const REAL inv_r2 = 1 / pts->r2;
-    const REALV u = 1 - d2 * inv_r2, w = select(zero, u * u, ok);
-    *g_fixed = to_fixed_biased_v(w * g);
-    *w_fixed = to_fixed_biased_v(w);
+    const GREAL inv_r2 = 1 / pts->r2;
+    const GREALV u = 1 - d2 * inv_r2, w = select(zero, u * u, ok);
+    *g_fixed = to_fixed_biased_v(TO_REALV(w * g));
+    *w_fixed = to_fixed_biased_v(TO_REALV(w));
     acc->weight += *w_fixed;
   } else {
-    *g_fixed = to_fixed_biased_v(g);
+    *g_fixed = to_fixed_biased_v(TO_REALV(g));
   }
   acc->sum += *g_fixed;
   ++acc->steps;
@@ -104,15 +144,15 @@ inline ulong lane_sum(const ULONGV v) {
 // the build positions (x0, ascending in each row), h = (r + skin) / reach, and every bound
 // widens by `move`.
 typedef struct {
-  REAL lo_y, lo_z, h, move;
+  GREAL lo_y, lo_z, h, move;
   int reach;
   __global const ulong* keys;
   __global const uint2* rows;
-  __global const REAL* x0;
+  __global const GREAL* x0;
 } Grid;
 
 // First index in [begin, end) whose x0 is >= x, or end.
-inline uint first_x_at_least(__global const REAL* x0, uint begin, uint end, const REAL x) {
+inline uint first_x_at_least(__global const GREAL* x0, uint begin, uint end, const GREAL x) {
   while (begin < end) {
     const uint mid = begin + (end - begin) / 2;
     if (x0[mid] < x)
@@ -124,10 +164,10 @@ inline uint first_x_at_least(__global const REAL* x0, uint begin, uint end, cons
 }
 
 // Distance from v to the cell interval of index c along one axis, per lane (0 inside).
-inline REALV gap_to_cell_v(const REALV v, const long c, const REAL lo, const REAL h,
-                           const int reach) {
-  const REAL a = lo + (c - reach) * h, b = a + h;
-  return max(max((REALV)a - v, v - (REALV)b), (REALV)0);
+inline GREALV gap_to_cell_v(const GREALV v, const long c, const GREAL lo, const GREAL h,
+                            const int reach) {
+  const GREAL a = lo + (c - reach) * h, b = a + h;
+  return max(max((GREALV)a - v, v - (GREALV)b), (GREALV)0);
 }
 
 // The partners within r of up to VW consecutive points of one line of cells (fixed y, z; cells at
@@ -141,21 +181,21 @@ inline void visit_group(const Points* pts, const Grid* g, const uint first, cons
                         __global const uint* point_cell, __global ulong* partner_sums,
                         Lanes* acc) {
   const uint n = pts->stride;
-  __global const REAL* p = pts->p;
+  __global const GREAL* p = pts->p;
   const UINTV lane = XCAT(convert_uint, VW)(VLOAD(0, kLanes));
   const UINTV self = (UINTV)first + lane;
-  const LONGV valid = TO_LONGV(lane < (UINTV)count);
-  const REALV px = VLOAD(0, p + first), py = VLOAD(0, p + n + first),
-              pz = VLOAD(0, p + 2 * n + first);
+  const MASKV valid = TO_MASKV(lane < (UINTV)count);
+  const GREALV px = VLOAD(0, p + first), py = VLOAD(0, p + n + first),
+               pz = VLOAD(0, p + 2 * n + first);
   const UINTV scan_i = VLOAD(0, pts->scan + first);
   const uint c_first = point_cell[first], c_last = point_cell[first + count - 1];
   const ulong key = g->keys[c_first];
   const long cy = key_y(key), cz = key_z(key);
-  const REAL r2 = pts->r2, h = g->h, minus_half_inv_s2 = -0.5 / pts->s2;
-  const REAL slack = 1e-7 * h;
-  const REALV zero = 0;
-  __global const REAL* c = pts->cov;
-  REALV ci[6];
+  const GREAL r2 = pts->r2, h = g->h, minus_half_inv_s2 = -0.5 / pts->s2;
+  const GREAL slack = 1e-7 * h;
+  const GREALV zero = 0;
+  __global const GREAL* c = pts->cov;
+  GREALV ci[6];
   for (int a = 0; a < 6; ++a) {
     ci[a] = pts->form == FORM_ISOTROPIC ? zero : VLOAD(0, c + a * n + first);
   }
@@ -165,49 +205,47 @@ inline void visit_group(const Points* pts, const Grid* g, const uint first, cons
     b = max(b, first + 1);
     if (b >= e) continue;
     const long dz = k / side - g->reach, dy = k % side - g->reach;
-    const REALV ez =
-        max(gap_to_cell_v(pz, cz + dz, g->lo_z, h, g->reach) - slack - g->move, zero);
-    const REALV ey =
-        max(gap_to_cell_v(py, cy + dy, g->lo_y, h, g->reach) - slack - g->move, zero);
-    const REALV e2 = ey * ey + ez * ez;
-    const LONGV near = valid & (e2 <= r2);
+    const GREALV ez = max(gap_to_cell_v(pz, cz + dz, g->lo_z, h, g->reach) - slack - g->move, zero);
+    const GREALV ey = max(gap_to_cell_v(py, cy + dy, g->lo_y, h, g->reach) - slack - g->move, zero);
+    const GREALV e2 = ey * ey + ez * ez;
+    const MASKV near = valid & (e2 <= r2);
     if (!any(near)) continue;
     if (e - b > SHORT_ROW) {  // the x window that holds every lane's partners
-      const REALV w = sqrt(max(r2 - e2, zero)) + slack + g->move;
-      REAL lo_lanes[VW], hi_lanes[VW];
-      VSTORE(select((REALV)INFINITY, px - w, near), 0, lo_lanes);
-      VSTORE(select((REALV)-INFINITY, px + w, near), 0, hi_lanes);
-      REAL lo = lo_lanes[0], hi = hi_lanes[0];
+      const GREALV w = sqrt(max(r2 - e2, zero)) + slack + g->move;
+      GREAL lo_lanes[VW], hi_lanes[VW];
+      VSTORE(select((GREALV)INFINITY, px - w, near), 0, lo_lanes);
+      VSTORE(select((GREALV)-INFINITY, px + w, near), 0, hi_lanes);
+      GREAL lo = lo_lanes[0], hi = hi_lanes[0];
       for (int l = 1; l < VW; ++l) {
         lo = min(lo, lo_lanes[l]);
         hi = max(hi, hi_lanes[l]);
       }
       const uint row_end = e;
       b = first_x_at_least(g->x0, b, row_end, lo);
-      e = first_x_at_least(g->x0, b, row_end, nextafter(hi, (REAL)INFINITY));
+      e = first_x_at_least(g->x0, b, row_end, nextafter(hi, (GREAL)INFINITY));
     }
     for (uint j = b; j < e; ++j) {
-      const REALV dx = px - p[j], dy = py - p[n + j], dz = pz - p[2 * n + j];
-      const REALV d2 = dx * dx + dy * dy + dz * dz;
-      LONGV ok = valid & (d2 <= r2) & TO_LONGV((UINTV)j > self);
+      const GREALV dx = px - p[j], dy = py - p[n + j], dz = pz - p[2 * n + j];
+      const GREALV d2 = dx * dx + dy * dy + dz * dz;
+      MASKV ok = valid & (d2 <= r2) & TO_MASKV((UINTV)j > self);
       if (pts->min_gap > 0) {
-        ok &= TO_LONGV(abs_diff(scan_i, (UINTV)pts->scan[j]) >= (UINTV)pts->min_gap);
+        ok &= TO_MASKV(abs_diff(scan_i, (UINTV)pts->scan[j]) >= (UINTV)pts->min_gap);
       }
       // A candidate no lane counts is skipped, except for the isotropic sum without a scan gap:
       // there some lane nearly always counts, and the branch cost more than it saved; with a
       // gap, the near scans' candidates make it pay (1.1-1.2x, bench/RESULTS.md).
       if ((pts->form != FORM_ISOTROPIC || pts->min_gap > 0) && !any(ok)) continue;
-      REALV gv;
+      GREALV gv;
       if (pts->form == FORM_ISOTROPIC) {
-        gv = exp_nonpositive_v(d2 * minus_half_inv_s2);
+        gv = exp_grid_v(d2 * minus_half_inv_s2);
       } else if (pts->form == FORM_METRIC) {  // M = n n^T + w I: (n_x, n_y, n_z, w)
-        const REALV across_i = ci[0] * dx + ci[1] * dy + ci[2] * dz;
-        const REALV across_j = c[j] * dx + c[n + j] * dy + c[2 * n + j] * dz;
-        const REALV quad = across_i * across_i + across_j * across_j + (ci[3] + c[3 * n + j]) * d2;
-        gv = exp_nonpositive_v(quad * (0.5 * minus_half_inv_s2));
+        const GREALV across_i = ci[0] * dx + ci[1] * dy + ci[2] * dz;
+        const GREALV across_j = c[j] * dx + c[n + j] * dy + c[2 * n + j] * dz;
+        const GREALV quad = across_i * across_i + across_j * across_j + (ci[3] + c[3 * n + j]) * d2;
+        gv = exp_grid_v(quad * (GREAL)(0.5 * minus_half_inv_s2));
       } else {
-        const REAL s2 = pts->s2;
-        gv = gaussian_of_s_v(dx, dy, dz, ci[0] + c[j] + s2, ci[1] + c[n + j], ci[2] + c[2 * n + j],
+        const GREAL s2 = pts->s2;
+        gv = gaussian_grid_v(dx, dy, dz, ci[0] + c[j] + s2, ci[1] + c[n + j], ci[2] + c[2 * n + j],
                              ci[3] + c[3 * n + j] + s2, ci[4] + c[4 * n + j],
                              ci[5] + c[5 * n + j] + s2, s2 * s2 * s2);
       }
@@ -217,34 +255,35 @@ inline void visit_group(const Points* pts, const Grid* g, const uint first, cons
       if (partner_sums && any(ok)) {  // exact integers: the atomics' order cannot change a sum
         const ulong bias = FIX_BIAS * VW;
         atom_add(&partner_sums[2 * j], lane_sum(g_fixed) - bias);
-        atom_add(&partner_sums[2 * j + 1], pts->taper ? lane_sum(w_fixed) - bias
-                                                      : -lane_sum(XCAT(as_ulong, VW)(ok)));
+        atom_add(&partner_sums[2 * j + 1], pts->taper
+                                               ? lane_sum(w_fixed) - bias
+                                               : -lane_sum(XCAT(as_ulong, VW)(TO_LONGV(ok))));
       }
 #endif
     }
   }
 }
 
-inline Points make_points(__global const REAL* p, __global const REAL* cov,
-                          __global const uint* scan, const uint stride, const REAL r2,
-                          const REAL s2, const uint min_gap, const int form, const int taper) {
+inline Points make_points(__global const GREAL* p, __global const GREAL* cov,
+                          __global const uint* scan, const uint stride, const GREAL r2,
+                          const GREAL s2, const uint min_gap, const int form, const int taper) {
   Points pts = {p, cov, scan, stride, r2, s2, min_gap, form, taper};
   return pts;
 }
 
-inline Grid make_grid(const REAL lo_y, const REAL lo_z, const REAL h, const REAL move,
+inline Grid make_grid(const GREAL lo_y, const GREAL lo_z, const GREAL h, const GREAL move,
                       const int reach, __global const ulong* keys, __global const uint2* rows,
-                      __global const REAL* x0) {
+                      __global const GREAL* x0) {
   Grid g = {lo_y, lo_z, h, move, reach, keys, rows, x0};
   return g;
 }
 
-#define GRID_KERNEL_ARGS                                                                  \
-  __global const REAL *p, __global const REAL *cov, __global const uint *scan,            \
-      __global const ulong *cell_keys, __global const uint2 *rows,                        \
-      __global const uint *point_cell, __global const REAL *x0, const uint n_points,      \
-      const uint stride, const REAL lo_y, const REAL lo_z, const REAL h, const REAL move, \
-      const int reach, const REAL r2, const REAL s2, const uint min_gap, const int form,  \
+#define GRID_KERNEL_ARGS                                                                      \
+  __global const GREAL *p, __global const GREAL *cov, __global const uint *scan,              \
+      __global const ulong *cell_keys, __global const uint2 *rows,                            \
+      __global const uint *point_cell, __global const GREAL *x0, const uint n_points,         \
+      const uint stride, const GREAL lo_y, const GREAL lo_z, const GREAL h, const GREAL move, \
+      const int reach, const GREAL r2, const GREAL s2, const uint min_gap, const int form,    \
       const int taper
 
 // A group's points, one per lane: the exact sum of each point's terms, of their weights (the
@@ -259,7 +298,7 @@ inline void group_point_sums(const Grid* grid, const Points* pts, const uint2 gr
                              PointSums* out) {
   Lanes acc = {0, 0, 0, 0};
   visit_group(pts, grid, group.x, group.y, point_cell, partner_sums, &acc);
-  long counts[VW];
+  MASK counts[VW];
   VSTORE(acc.sum, 0, out->sum);
   VSTORE(acc.weight, 0, out->weight);
   VSTORE(acc.count, 0, counts);

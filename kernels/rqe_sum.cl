@@ -43,20 +43,20 @@ DEFINE_EXP_NONPOSITIVE(exp_nonpositive_v, REALV, XCAT(long, VW), XCAT(as_double,
 // pair can have (every S is at least s2 I), so each term lies in [0, 1]; the host multiplies the
 // sums by that peak once.
 // N(d; S) / N(0; s2 I) for S = (xx xy xz; xy yy yz; xz yz zz), s2_cubed = s2^3, with the inverse
-// from the adjugate. One body for the scalar type and the vector type of the grid kernels (REALV,
-// VW lanes).
-#define DEFINE_GAUSSIAN_OF_S(NAME, T, EXP)                                                   \
-  inline T NAME(T dx, T dy, T dz, T xx, T xy, T xz, T yy, T yz, T zz, const REAL s2_cubed) { \
-    const T c_xx = yy * zz - yz * yz, c_xy = xz * yz - xy * zz, c_xz = xy * yz - xz * yy;    \
-    const T c_yy = xx * zz - xz * xz, c_yz = xy * xz - xx * yz, c_zz = xx * yy - xy * xy;    \
-    const T det = xx * c_xx + xy * c_xy + xz * c_xz;                                         \
-    const T quad = dx * (c_xx * dx + c_xy * dy + c_xz * dz) +                                \
-                   dy * (c_xy * dx + c_yy * dy + c_yz * dz) +                                \
-                   dz * (c_xz * dx + c_yz * dy + c_zz * dz);                                 \
-    return EXP(-0.5 * quad / det) * sqrt(s2_cubed / det);                                    \
+// from the adjugate. One body for the scalar type and the vector types of the grid kernels (T, of
+// scalar type S).
+#define DEFINE_GAUSSIAN_OF_S(NAME, T, S, EXP)                                             \
+  inline T NAME(T dx, T dy, T dz, T xx, T xy, T xz, T yy, T yz, T zz, const S s2_cubed) { \
+    const T c_xx = yy * zz - yz * yz, c_xy = xz * yz - xy * zz, c_xz = xy * yz - xz * yy; \
+    const T c_yy = xx * zz - xz * xz, c_yz = xy * xz - xx * yz, c_zz = xx * yy - xy * xy; \
+    const T det = xx * c_xx + xy * c_xy + xz * c_xz;                                      \
+    const T quad = dx * (c_xx * dx + c_xy * dy + c_xz * dz) +                             \
+                   dy * (c_xy * dx + c_yy * dy + c_yz * dz) +                             \
+                   dz * (c_xz * dx + c_yz * dy + c_zz * dz);                              \
+    return EXP((S)-0.5 * quad / det) * sqrt(s2_cubed / det);                              \
   }
-DEFINE_GAUSSIAN_OF_S(gaussian_of_s, REAL, exp_nonpositive)
-DEFINE_GAUSSIAN_OF_S(gaussian_of_s_v, REALV, exp_nonpositive_v)
+DEFINE_GAUSSIAN_OF_S(gaussian_of_s, REAL, REAL, exp_nonpositive)
+DEFINE_GAUSSIAN_OF_S(gaussian_of_s_v, REALV, REAL, exp_nonpositive_v)
 
 // N(d; S) / N(0; s2 I), S = A + B + s2 I (A, B: upper triangles xx xy xz yy yz zz).
 inline REAL gaussian(REAL dx, REAL dy, REAL dz, __global const REAL* A, __global const REAL* B,

@@ -173,6 +173,27 @@ TEST(Cli, CostIsBitReproducibleAcrossThreadCounts) {
   }
 }
 
+// --precision float on the example: its cost a few 1e-8 relative from double's, and its own
+// bits on every run.
+TEST(Cli, FloatPrecisionIsCloseToDoubleAndReproducible) {
+  const std::string ex = std::string(RQECAL_EXAMPLES) + "/room";
+  const std::string args = "cost --poses " + ex + "/poses.txt --scans " + ex +
+                           "/scans.txt --calib 0.12,-0.03,0.22,3,-2,6,1 --radius 0.15 --json";
+  const auto cost_of = [](const CliRun& r) {
+    return nlohmann::json::parse(r.output.substr(r.output.find('{')));
+  };
+  const CliRun in_double = run(args), in_float = run(args + " --precision float"),
+               again = run(args + " --precision float");
+  ASSERT_EQ(in_double.code, 0) << in_double.output;
+  ASSERT_EQ(in_float.code, 0) << in_float.output;
+  const nlohmann::json d = cost_of(in_double), f = cost_of(in_float);
+  EXPECT_EQ(f["precision"], "float");
+  EXPECT_EQ(d["precision"], "double");
+  const double cost = d["cost"];
+  EXPECT_NEAR(f["cost"].get<double>(), cost, 1e-6 * std::abs(cost));
+  EXPECT_EQ(cost_of(again)["cost"].get<double>(), f["cost"].get<double>());
+}
+
 TEST(Cli, UnknownOptionsAndNamesAreRejected) {
   const std::string poses = temp("p2.txt", kPoses), scans = temp("s2.txt", kScans);
   const std::string base = "calibrate --quiet --backend cpu --poses " + poses + " --scans " +
@@ -210,7 +231,8 @@ TEST(Cli, UnknownOptionsAndNamesAreRejected) {
     EXPECT_NE(r.output.find("--correct-poses: expected auto or a whole number"), std::string::npos)
         << rounds << ": " << r.output;
   }
-  for (const char* option : {"--coarse-kernel plain", "--kernel planar", "--plane-softness 0.5"}) {
+  for (const char* option : {"--coarse-kernel plain", "--kernel planar", "--plane-softness 0.5",
+                             "--precision single", "--precision float"}) {  // float: not on cpu
     r = run(base + option);
     EXPECT_NE(r.code, 0) << option;
     EXPECT_LT(r.code, 128) << "crashed: " << r.output;

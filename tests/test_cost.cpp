@@ -469,6 +469,174 @@ TEST(OpenCl, DeviceGridMatchesBruteForce) {
   EXPECT_THROW(make_cpu_backend()->grid_sum(WorldCloud{}, {0.1, 0.1}), Error);
 }
 
+// In float (OpenClOptions::grid_float) the grid's pair maths run on coordinates relative to its
+// corner, so a cloud far from the world origin (UTM-like, 5,000 km) keeps micrometre resolution.
+// The oracle is brute force in double: every pair within r (1 - 1e-5) is found and none beyond
+// r (1 + 1e-5), and each form's sums lie within a float's roundings of double's.
+TEST(OpenCl, FloatGridMatchesBruteForceFarFromTheOrigin) {
+  OpenClOptions single;
+  single.grid_float = true;
+  const Eigen::Vector3d far(350000, 5e6, 100);
+  const double r = 0.2, sigma = 0.04;
+  for (const bool with_covariance : {false, true}) {
+    SCOPED_TRACE(testing::Message() << "covariance " << with_covariance);
+    WorldCloud cloud = random_cloud(2000, with_covariance, 9);
+    for (auto& p : cloud.p_G) p = 3.0 * p + far;
+    const WorldCloud clump = random_cloud(700, with_covariance, 10);  // and a dense clump
+    for (std::size_t i = 0; i < clump.size(); ++i) {
+      cloud.p_G.push_back(0.3 * clump.p_G[i] + far);
+      cloud.cov.push_back(clump.cov[i]);
+      cloud.scan.push_back(clump.scan[i] + 40);
+    }
+    for (const std::uint32_t gap : {0u, 2u}) {
+      for (const bool taper : {false, true}) {
+        SCOPED_TRACE(testing::Message() << "gap " << gap << " taper " << taper);
+        const KernelSums got = make_opencl_backend(single)->grid_sum(cloud, {r, sigma, gap, taper});
+        const Brute want = brute_force(cloud, r, sigma, gap, taper);
+        EXPECT_GE(got.pairs, brute_force(cloud, r * (1 - 1e-5), sigma, gap, taper).pairs);
+        EXPECT_LE(got.pairs, brute_force(cloud, r * (1 + 1e-5), sigma, gap, taper).pairs);
+        EXPECT_GT(got.pairs, 1000u);
+        EXPECT_NEAR(got.pair_sum, want.pair_sum, 1e-6 * want.pair_sum);
+        EXPECT_NEAR(got.weight_sum, want.weight_sum, 1e-6 * want.weight_sum);
+        EXPECT_NEAR(got.self_sum, want.self_sum, 1e-6 * want.self_sum);
+      }
+    }
+    // The per-point mean against the double grid (itself matched to brute force above).
+    KernelParams per_point{r, sigma, 2, true, true};
+    per_point.partner_floor = 1;
+    const KernelSums got = make_opencl_backend(single)->grid_sum(cloud, per_point);
+    const KernelSums want = make_opencl_backend()->grid_sum(cloud, per_point);
+    EXPECT_NEAR(got.pair_sum, want.pair_sum, 1e-6 * want.pair_sum);
+    EXPECT_NEAR(got.weight_sum, want.weight_sum, 1e-6 * want.weight_sum);
+  }
+}
+
+// The plane kernel's metric (n, w) in float, per pair and per point, against the double grid.
+TEST(OpenCl, FloatGridMetricMatchesDouble) {
+  OpenClOptions single;
+  single.grid_float = true;
+  WorldCloud cloud = random_cloud(3000, false, 23);
+  std::mt19937 rng(8);
+  std::normal_distribution<double> g(0, 1);
+  for (std::size_t i = 0; i < cloud.size(); ++i) {
+    cloud.p_G[i] = 3.0 * cloud.p_G[i] + Eigen::Vector3d(-4e5, 6e6, 30);
+    const Eigen::Vector3d n = 0.9 * Eigen::Vector3d(g(rng), g(rng), g(rng)).normalized();
+    cloud.cov[i] =
+        i % 3 == 0 ? SymMat3{0, 0, 0, 1, 0, 0} : SymMat3{n.x(), n.y(), n.z(), 0.19, 0, 0};
+  }
+  cloud.zero_covariance = false;
+  for (const bool per_point : {false, true}) {
+    KernelParams params{0.2, 0.04, 2, true, per_point};
+    params.partner_floor = 1;
+    params.metric = true;
+    const KernelSums got = make_opencl_backend(single)->grid_sum(cloud, params);
+    const KernelSums want = make_opencl_backend()->grid_sum(cloud, params);
+    EXPECT_GT(want.pairs, 1000u);
+    EXPECT_NEAR(got.pair_sum, want.pair_sum, 1e-6 * want.pair_sum) << "per point " << per_point;
+    EXPECT_NEAR(got.weight_sum, want.weight_sum, 1e-6 * want.weight_sum);
+  }
+}
+
+// The float exp and Gaussian, one pair at a time, from d = 0 to 3 sqrt(2) sigma (where the default
+// radius ends), against std::exp: a few float roundings, 1e-6 relative, plus the sums' half-step.
+TEST(OpenCl, FloatPairGaussianMatchesStdExp) {
+  OpenClOptions single;
+  single.grid_float = true;
+  auto backend = make_opencl_backend(single);
+  const double sigma = 0.04, r = 3 * std::sqrt(2.0) * sigma, s2 = 2 * sigma * sigma;
+  const double half_step = std::ldexp(0.5, -40) / std::sqrt(std::pow(2 * M_PI, 3) * s2 * s2 * s2);
+  for (const bool with_covariance : {false, true}) {
+    double worst = 0;
+    for (int k = 0; k <= 200; ++k) {
+      const double d = r * k / 200.0;
+      WorldCloud two;
+      two.p_G = {{0.3, -0.2, 0.1}, {0.3 + 0.6 * d, -0.2 - 0.48 * d, 0.1 + 0.64 * d}};
+      const SymMat3 c = with_covariance ? SymMat3{4e-4, 1e-4, -5e-5, 3e-4, 2e-5, 2e-4}
+                                        : SymMat3{0, 0, 0, 0, 0, 0};
+      two.cov = {c, c};
+      two.scan = {0, 1};
+      const double want = brute_force(two, r, sigma).pair_sum;
+      const KernelSums got = backend->grid_sum(two, {r, sigma});
+      ASSERT_EQ(got.pairs, k < 200 ? 1u : got.pairs) << "d = " << d;
+      if (got.pairs == 0) continue;
+      worst = std::max(worst, std::abs(got.pair_sum - want) / (1e-6 * want + half_step));
+    }
+    EXPECT_LE(worst, 1.0) << (with_covariance ? "with" : "without") << " covariance";
+  }
+}
+
+// In float the sums are still exact, so their bits do not depend on the points' order or the
+// cells' size; a grid kept with a skin still finds the pairs within r, within float's rounding.
+// (Its bits differ from a fresh grid's in the last places: the coordinates are relative to the
+// corner of the grid's build.)
+TEST(OpenCl, FloatGridIsTheSameBitsInAnyOrderAndExactWhileKept) {
+  OpenClOptions single;
+  single.grid_float = true;
+  OpenClOptions single_half_cells = single;
+  single_half_cells.grid_cell_reach = 2;
+  const double r = 0.12, sigma = 0.03, skin = 0.02;
+  WorldCloud cloud = random_cloud(3000, true, 31);
+  for (auto& p : cloud.p_G) p = 2.0 * p + Eigen::Vector3d(7e5, -3e6, 12);
+  WorldCloud shuffled = cloud;
+  std::vector<std::size_t> order(cloud.size());
+  std::iota(order.begin(), order.end(), 0);
+  std::shuffle(order.begin(), order.end(), std::mt19937(8));
+  for (std::size_t k = 0; k < order.size(); ++k) {
+    shuffled.p_G[k] = cloud.p_G[order[k]];
+    shuffled.cov[k] = cloud.cov[order[k]];
+    shuffled.scan[k] = cloud.scan[order[k]];
+  }
+  for (KernelParams params : {KernelParams{r, sigma}, KernelParams{r, sigma, 2, true, true}}) {
+    SCOPED_TRACE(testing::Message() << "per point " << params.per_point);
+    auto backend = make_opencl_backend(single);
+    const KernelSums plain = backend->grid_sum(cloud, params);
+    ASSERT_GT(plain.pairs, 1000u);
+    for (const KernelSums& other :
+         {backend->grid_sum(cloud, params), make_opencl_backend(single)->grid_sum(shuffled, params),
+          make_opencl_backend(single_half_cells)->grid_sum(shuffled, params)}) {
+      EXPECT_EQ(other.pairs, plain.pairs);
+      EXPECT_EQ(other.pair_sum, plain.pair_sum);
+      EXPECT_EQ(other.weight_sum, plain.weight_sum);
+      EXPECT_EQ(other.self_sum, plain.self_sum);
+    }
+  }
+  KernelParams params{r, sigma, 2, true};
+  params.skin = skin;
+  auto kept = make_opencl_backend(single);
+  EXPECT_TRUE(kept->grid_sum(cloud, params).searched);
+  std::mt19937 rng(5);
+  std::normal_distribution<double> g(0, 1);
+  WorldCloud moved = cloud;
+  for (std::size_t i = 0; i < moved.size(); ++i) {  // each to just inside skin / 2
+    const Eigen::Vector3d dir(g(rng), g(rng), g(rng));
+    moved.p_G[i] = cloud.p_G[i] + (0.4999 * skin) * dir.normalized();
+  }
+  const KernelSums got = kept->grid_sum(moved, params);
+  const Brute want = brute_force(moved, r, sigma, 2, true);
+  EXPECT_FALSE(got.searched);
+  EXPECT_GE(got.pairs, brute_force(moved, r * (1 - 1e-5), sigma, 2, true).pairs);
+  EXPECT_LE(got.pairs, brute_force(moved, r * (1 + 1e-5), sigma, 2, true).pairs);
+  EXPECT_NEAR(got.pair_sum, want.pair_sum, 1e-6 * want.pair_sum);
+  EXPECT_NEAR(got.weight_sum, want.weight_sum, 1e-6 * want.weight_sum);
+}
+
+// A calibration's cost in float against double's: a few 1e-8 relative, and a pair in millions
+// that rounds to the other side of the radius.
+TEST(OpenCl, FloatGridCostIsCloseToDouble) {
+  const Scene scene = corridor_scene(80, 300);
+  CostOptions options;
+  options.radius = 0.15;
+  options.pose_sigma_pos = 0.02;
+  OpenClOptions single;
+  single.grid_float = true;
+  CostFunction in_double(scene.log, scene.trajectory, options, make_opencl_backend());
+  CostFunction in_float(scene.log, scene.trajectory, options, make_opencl_backend(single));
+  const Calibration c{0.1, 0.05, -0.1, 0.02, 0.03, -0.1, 1.1, 0.002};
+  const CostEvaluation a = in_double.evaluate(c), b = in_float.evaluate(c);
+  EXPECT_NEAR(static_cast<double>(a.pairs), static_cast<double>(b.pairs), 1e-6 * a.pairs);
+  EXPECT_NEAR(a.cost, b.cost, 1e-6 * std::abs(a.cost));
+}
+
 // The kernels' own exp (bounded argument, no special cases) against std::exp, one pair at a time,
 // from d = 0 to a radius of 25 sigma (an exponent down to -156), on every kernel path: the
 // grid's isotropic and covariance lanes and the pair list's scalar Gaussian.

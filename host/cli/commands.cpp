@@ -106,7 +106,7 @@ json calibration_json(const Calibration& c) {
 // Flags shared by `cost` and `calibrate`.
 struct CostFlags {
   std::string poses, scans, backend = "opencl", device, neighbours = "grid", cost, cutoff = "auto",
-                            kernel = "auto";
+                            kernel = "auto", precision = "double";
   CostOptions options;
   double pose_sigma_rot_deg = 0;
   double plane_max_tilt_deg = 90;
@@ -229,6 +229,13 @@ struct CostFlags {
     cmd->add_option("--device", device,
                     "OpenCL device: P:D indices or part of its name (default: "
                     "$RQECAL_OPENCL_DEVICE, else the first with double precision)");
+    cmd->add_option("--precision", precision,
+                    "The device grid's pair arithmetic: double, or float (coordinates relative "
+                    "to the grid's corner, the sums still exact integers: the cost within "
+                    "1e-7 relative of double's, 1.2-1.3x faster per evaluation on sparse logs, "
+                    "none on dense ones; bench/RESULTS.md)")
+        ->check(CLI::IsMember({"double", "float"}))
+        ->capture_default_str();
   }
 
   CostOptions cost_options() const {
@@ -284,6 +291,10 @@ struct CostFlags {
   std::unique_ptr<CostBackend> make() const {
     OpenClOptions cl;
     cl.device = device;
+    cl.grid_float = precision == "float";
+    if (cl.grid_float && (backend != "opencl" || neighbours != "grid")) {
+      throw Error("--precision float is the device grid's (--backend opencl --neighbours grid)");
+    }
     return make_backend(backend, cl);
   }
 };
@@ -340,7 +351,8 @@ void add_cost_command(CLI::App& app) {
                   {"scans_used", e.scans_used},
                   {"scans_dropped", e.scans_dropped},
                   {"backend", cost.backend().name()},
-                  {"device", cost.backend().device()}});
+                  {"device", cost.backend().device()},
+                  {"precision", flags->precision}});
     } else {
       std::printf(
           "points %zu, pairs %llu within r = %.6g m, scans %zu used, %zu dropped\n"
@@ -409,7 +421,8 @@ void add_calibrate_command(CLI::App& app) {
       "--skin", a->skin,
       "Neighbour skin, m: the device grid (cells of radius + skin) or the FLANN pair "
       "list (pairs within radius + skin) is kept while no point moved more than "
-      "skin/2, exactly, with the same result bits (default: for the grid radius / 10 on "
+      "skin/2, exactly, with the same result bits (in float, --precision, the last bits "
+      "follow the corner of the grid's build) (default: for the grid radius / 10 on "
       "sparse clouds, under 40 pairs per point, 1.4x faster per evaluation while kept, though "
       "BOBYQA's steps rarely keep it, and none on denser ones, where it costs more than it "
       "saves; radius / 2 for FLANN; 0: search every evaluation)");
@@ -541,6 +554,7 @@ void add_calibrate_command(CLI::App& app) {
                       {"fixed", fixed},
                       {"backend", backend->name()},
                       {"device", backend->device()},
+                      {"precision", flags->precision},
                       {"points", r.final_evaluation.points},
                       {"pairs", r.final_evaluation.pairs},
                       {"scans_used", r.final_evaluation.scans_used},

@@ -126,14 +126,16 @@ struct Runtime {
   cl::Program program;
 };
 
-std::shared_ptr<Runtime> runtime_for(const cl::Device& device, int work_group_size) {
+std::shared_ptr<Runtime> runtime_for(const cl::Device& device, int work_group_size,
+                                     bool grid_float) {
   // rqe_grid.cl uses the helpers of rqe_sum.cl, so one program holds both.
   const std::string source =
       opencl::embedded_kernels().at("rqe_sum.cl") + opencl::embedded_kernels().at("rqe_grid.cl");
   const std::string defines =
       "#define REAL double\n#define REALV double" + std::to_string(kVectorWidth) + "\n#define VW " +
       std::to_string(kVectorWidth) + "\n#define WG " + std::to_string(work_group_size) +
-      "\n#define ITEMS " + std::to_string(kItemsPerWorkItem) + "\n";
+      "\n#define ITEMS " + std::to_string(kItemsPerWorkItem) + "\n#define GRID_FLOAT " +
+      (grid_float ? "1" : "0") + "\n";
   const std::string key = std::to_string(reinterpret_cast<std::uintptr_t>(device())) + "|" +
                           defines + "|" + std::to_string(std::hash<std::string>{}(source));
   static std::mutex mutex;
@@ -177,7 +179,11 @@ struct CellGrid {
   std::vector<Entry> radix_scratch;
   std::vector<std::uint64_t> packed, packed_scratch;
   std::size_t stride = 0;           // points + kVectorWidth
-  std::vector<double> p, cov;       // in cell order
+  // In cell order: p, cov and x0 in double, or with `single` p_single, cov_single and x0_single
+  // in float, the coordinates relative to lo (the kernels' GRID_FLOAT).
+  bool single = false;
+  std::vector<double> p, cov;
+  std::vector<float> p_single, cov_single, x0_single;
   std::vector<cl_uint> scan;        // in cell order, padded
   std::vector<cl_ulong> cell_keys;  // sorted, unique
   std::vector<cl_uint> cell_start;  // cell c: points [start[c], start[c+1])
@@ -190,6 +196,7 @@ struct CellGrid {
   // cells at most one apart in x: one work-item each in the group kernels (rqe_grid.cl).
   std::vector<cl_uint2> groups;
   Eigen::Vector3d lo;
+  double extent = 0;  // m: the cloud's longest side, and the cells around it
   double h = 0;
   int reach = 1;          // cells of edge (radius + skin) / reach; partners lie within reach cells
   int next_reach = 1;     // what the next build should use, from this one's crowding
@@ -197,6 +204,10 @@ struct CellGrid {
   std::uint64_t cov_tag = 0;  // the WorldCloud::cov_tag cov was gathered from (0: none held)
   double built_radius = 0, built_skin = 0;  // what the last build was for
   SkinAnchor built_at;                      // and where the points were then
+
+  // In float, a bound on how far a coordinate's rounding, a cell bound's and a distance's move a
+  // point against the cells: a few float roundings of the grid's extent and the radius.
+  double float_slack(double radius) const { return std::ldexp(extent + radius, -20); }
 
   // The grid of the last build still finds every pair within `radius`.
   bool reusable(const WorldCloud& cloud, double radius, double skin) const {
@@ -221,6 +232,7 @@ struct CellGrid {
     });
     lo = half_lo[0].cwiseMin(half_lo[1]);
     const Eigen::Vector3d hi = half_hi[0].cwiseMax(half_hi[1]);
+    extent = (hi - lo).maxCoeff() + 2 * (radius + skin);
     const double limit = static_cast<double>((1ULL << kKeyBits) - 2);
     reach = cell_reach;
     h = (radius + skin) / reach;
@@ -263,10 +275,12 @@ struct CellGrid {
     point_cell.resize(cloud.size());
     cov_tag = 0;  // a new order
     refresh(cloud);
-    if (skin > 0) {
+    x0.clear();
+    x0_single.clear();
+    if (skin > 0 && single) {
+      x0_single.assign(p_single.begin(), p_single.begin() + static_cast<std::ptrdiff_t>(stride));
+    } else if (skin > 0) {
       x0.assign(p.begin(), p.begin() + static_cast<std::ptrdiff_t>(stride));
-    } else {
-      x0.clear();
     }
     for (std::size_t n = 0; n < order.size(); ++n) {
       const std::uint32_t i = order[n].point;
@@ -294,22 +308,40 @@ struct CellGrid {
       cov_tag = cloud.cov_tag;
     }
     // Only the points are written below; the padding after each block stays zero.
-    const auto resize_zeroed = [](std::vector<double>* v, std::size_t size) {
-      if (v->size() != size) v->assign(size, 0.0);
+    if (single) {
+      gather(cloud, gather_cov, lo, &p_single, &cov_single);
+    } else {
+      gather(cloud, gather_cov, Eigen::Vector3d::Zero(), &p, &cov);
+    }
+    return gather_cov;
+  }
+
+  // Coordinates less `origin` into *points, and with gather_cov the covariances into *covs,
+  // each as blocks of stride.
+  template <typename Real>
+  void gather(const WorldCloud& cloud, bool gather_cov, const Eigen::Vector3d& origin,
+              std::vector<Real>* points, std::vector<Real>* covs) {
+    const auto resize_zeroed = [](std::vector<Real>* v, std::size_t size) {
+      if (v->size() != size) v->assign(size, Real{0});
     };
-    resize_zeroed(&p, 3 * stride);
-    resize_zeroed(&cov, isotropic ? 0 : 6 * stride);
+    resize_zeroed(points, 3 * stride);
+    resize_zeroed(covs, isotropic ? 0 : 6 * stride);
+    Real* const pts = points->data();
+    Real* const cv = covs->data();
     in_two_halves(order.size(), order.size() >= kParallelPoints,
                   [&](std::size_t begin, std::size_t end) {
                     for (std::size_t n = begin; n < end; ++n) {
                       const std::uint32_t i = order[n].point;
-                      for (int a = 0; a < 3; ++a) p[a * stride + n] = cloud.p_G[i][a];
+                      for (int a = 0; a < 3; ++a) {
+                        pts[a * stride + n] = static_cast<Real>(cloud.p_G[i][a] - origin[a]);
+                      }
                       if (gather_cov && !isotropic) {
-                        for (int a = 0; a < 6; ++a) cov[a * stride + n] = cloud.cov[i][a];
+                        for (int a = 0; a < 6; ++a) {
+                          cv[a * stride + n] = static_cast<Real>(cloud.cov[i][a]);
+                        }
                       }
                     }
                   });
-    return gather_cov;
   }
 
   // On crowded clouds cells of r / 2 (25 rows of 5 cells) test fewer candidates than cells of r
@@ -464,16 +496,35 @@ struct CellGrid {
   }
 };
 
+// A real argument of the grid kernels, which take it as GREAL: float or double.
+struct GridReal {
+  double value;
+  bool single;
+};
+
+template <typename T>
+void set_arg(cl::Kernel& kernel, cl_uint index, const T& arg) {
+  kernel.setArg(index, arg);
+}
+void set_arg(cl::Kernel& kernel, cl_uint index, const GridReal& arg) {
+  if (arg.single) {
+    kernel.setArg(index, static_cast<cl_float>(arg.value));
+  } else {
+    kernel.setArg(index, static_cast<cl_double>(arg.value));
+  }
+}
+
 template <typename... Args>
 void set_args(cl::Kernel& kernel, const Args&... args) {
   cl_uint index = 0;
-  (kernel.setArg(index++, args), ...);
+  (set_arg(kernel, index++, args), ...);
 }
 
 class OpenClBackend final : public CostBackend {
  public:
   explicit OpenClBackend(const OpenClOptions& options)
       : wg_(options.work_group_size), cell_reach_(options.grid_cell_reach) {
+    grid_.single = options.grid_float;
     if (cell_reach_ < 0 || cell_reach_ > 2) {
       throw Error("OpenCL: the grid's cell reach must be 0 (automatic), 1 or 2, got " +
                   std::to_string(cell_reach_));
@@ -482,7 +533,7 @@ class OpenClBackend final : public CostBackend {
       throw Error("OpenCL: work-group size must be a power of two, got " + std::to_string(wg_));
     }
     try {
-      rt_ = runtime_for(choose_device(options.device), wg_);
+      rt_ = runtime_for(choose_device(options.device), wg_, options.grid_float);
       pair_kernel_ = cl::Kernel(rt_->program, "pair_sum");
       self_kernel_ = cl::Kernel(rt_->program, "self_sum");
       grid_kernel_ = cl::Kernel(rt_->program, "grid_sum");
@@ -521,13 +572,12 @@ class OpenClBackend final : public CostBackend {
         sums.searched = true;
       }
       const auto n_points = static_cast<cl_uint>(cloud.size());
-      write(&points_, &points_capacity_, grid_.p.data(), grid_.p.size() * sizeof(double));
+      write_reals(&points_, &points_capacity_, grid_.p, grid_.p_single);
       if (grid_.isotropic) {  // the kernel never reads it; it only needs a buffer to bind
         reserve(&covariances_, &covariances_capacity_, 64, CL_MEM_READ_ONLY);
         device_cov_tag_ = 0;
       } else if (new_cov || grid_.cov_tag == 0 || device_cov_tag_ != grid_.cov_tag) {
-        write(&covariances_, &covariances_capacity_, grid_.cov.data(),
-              grid_.cov.size() * sizeof(double));
+        write_reals(&covariances_, &covariances_capacity_, grid_.cov, grid_.cov_single);
         device_cov_tag_ = grid_.cov_tag;
       }
       if (!reuse || !grid_on_device_) {  // the structure stays on the device while reused
@@ -539,12 +589,12 @@ class OpenClBackend final : public CostBackend {
         write(&rows_, &rows_capacity_, grid_.rows.data(), grid_.rows.size() * sizeof(cl_uint2));
         write(&groups_, &groups_capacity_, grid_.groups.data(),
               grid_.groups.size() * sizeof(cl_uint2));
-        if (!grid_.x0.empty()) {
-          write(&x0_, &x0_capacity_, grid_.x0.data(), grid_.x0.size() * sizeof(double));
-        }
+        const bool skin = !grid_.x0.empty() || !grid_.x0_single.empty();
+        if (skin) write_reals(&x0_, &x0_capacity_, grid_.x0, grid_.x0_single);
+        x0_is_points_ = !skin;
         grid_on_device_ = true;
       }
-      const cl::Buffer& x0 = grid_.x0.empty() ? points_ : x0_;  // no skin: x0 is p's x block
+      const cl::Buffer& x0 = x0_is_points_ ? points_ : x0_;  // no skin: x0 is p's x block
       cl::Kernel& k = params.per_point ? grid_point_sums_kernel_ : grid_kernel_;
       const auto n_groups = static_cast<cl_uint>(grid_.groups.size());
       const std::size_t groups = (n_groups + wg_ - 1) / wg_;
@@ -553,13 +603,19 @@ class OpenClBackend final : public CostBackend {
               CL_MEM_WRITE_ONLY);
       reserve(&partial_self_counts_, &partial_self_counts_capacity_, 2 * groups * sizeof(cl_uint),
               CL_MEM_WRITE_ONLY);
+      // In float the coordinates are relative to lo, and every bound widens by a few of their
+      // roundings (float_slack), so the float distances within r are all found.
+      const bool single = grid_.single;
+      const auto real = [single](double v) { return GridReal{v, single}; };
+      const double lo_y = single ? 0 : grid_.lo.y(), lo_z = single ? 0 : grid_.lo.z();
+      const double move = 0.5 * grid_.built_skin + (single ? grid_.float_slack(params.radius) : 0);
       const auto bind = [&](const auto&... outputs) {
         set_args(k, points_, covariances_, scans_, cell_keys_, rows_, point_cell_, x0, n_points,
-                 static_cast<cl_uint>(grid_.stride), grid_.lo.y(), grid_.lo.z(), grid_.h,
-                 0.5 * grid_.built_skin, static_cast<cl_int>(grid_.reach),
-                 params.radius * params.radius, 2 * params.sigma * params.sigma,
-                 static_cast<cl_uint>(params.min_scan_gap), kernel_form(params),
-                 static_cast<cl_int>(params.taper), groups_, n_groups, outputs...);
+                 static_cast<cl_uint>(grid_.stride), real(lo_y), real(lo_z), real(grid_.h),
+                 real(move), static_cast<cl_int>(grid_.reach), real(params.radius * params.radius),
+                 real(2 * params.sigma * params.sigma), static_cast<cl_uint>(params.min_scan_gap),
+                 kernel_form(params), static_cast<cl_int>(params.taper), groups_, n_groups,
+                 outputs...);
       };
       if (params.per_point) {
         check_point_mean_partners(grid_.most_candidates, "within reach of one grid cell");
@@ -650,6 +706,16 @@ class OpenClBackend final : public CostBackend {
     *capacity = std::max<std::size_t>(bytes, 64);
     *buffer = cl::Buffer(rt_->context, flags, *capacity);
     return true;
+  }
+
+  // The grid's doubles, or in float its floats.
+  void write_reals(cl::Buffer* buffer, std::size_t* capacity, const std::vector<double>& doubles,
+                   const std::vector<float>& floats) {
+    if (grid_.single) {
+      write(buffer, capacity, floats.data(), floats.size() * sizeof(float));
+    } else {
+      write(buffer, capacity, doubles.data(), doubles.size() * sizeof(double));
+    }
   }
 
   // Grows a read-only buffer as needed and queues the copy of `bytes` from `data` into it.
@@ -840,6 +906,7 @@ class OpenClBackend final : public CostBackend {
   CellGrid grid_;
   std::uint64_t device_cov_tag_ = 0;  // the grid's cov_tag that covariances_ holds (0: none)
   bool grid_on_device_ = false;       // the grid's structure buffers hold grid_'s
+  bool x0_is_points_ = true;          // no skin: the kernels' x0 is points_' x block
   std::size_t points_capacity_ = 0, covariances_capacity_ = 0, first_capacity_ = 0,
               second_capacity_ = 0, partial_fixed_capacity_ = 0, partial_counts_capacity_ = 0;
   const PairList* uploaded_list_ = nullptr;

@@ -73,6 +73,9 @@ struct OpenClOptions {
   // The device grid's cells are of edge (radius + skin) / reach, so partners lie within `reach`
   // cells: 1 or 2, or 0 to let the grid choose by how crowded its cells are. Same sums either way.
   int grid_cell_reach = 0;
+  // The device grid's pair maths in float (coordinates relative to the grid's corner), its sums
+  // still exact integers; double otherwise. Not the CPU reference's bits.
+  bool grid_float = false;
 };
 std::unique_ptr<CostBackend> make_opencl_backend(const OpenClOptions& options = {});
 
