@@ -270,8 +270,6 @@ struct CellGrid {
                  static_cast<std::uint64_t>(cells.y()), static_cast<std::uint64_t>(cells.z()));
     stride = cloud.size() + kVectorWidth;
     scan.assign(stride, 0);
-    cell_keys.clear();
-    cell_start.clear();
     point_cell.resize(cloud.size());
     cov_tag = 0;  // a new order
     refresh(cloud);
@@ -282,16 +280,33 @@ struct CellGrid {
     } else if (skin > 0) {
       x0.assign(p.begin(), p.begin() + static_cast<std::ptrdiff_t>(stride));
     }
-    for (std::size_t n = 0; n < order.size(); ++n) {
-      const std::uint32_t i = order[n].point;
-      scan[n] = cloud.scan[i];
-      if (cell_keys.empty() || cell_keys.back() != order[n].key) {
-        cell_keys.push_back(order[n].key);
-        cell_start.push_back(static_cast<cl_uint>(n));
+    // Each half counts the cells that begin in it, then numbers them after the first half's.
+    const auto starts_cell = [&](std::size_t n) {
+      return n == 0 || order[n].key != order[n - 1].key;
+    };
+    std::size_t cells_begun[2] = {0, 0};
+    in_indexed_halves(n_points, parallel, [&](int half, std::size_t begin, std::size_t end) {
+      std::size_t begun = 0;
+      for (std::size_t n = begin; n < end; ++n) {
+        scan[n] = cloud.scan[order[n].point];
+        begun += starts_cell(n);
       }
-      point_cell[n] = static_cast<cl_uint>(cell_keys.size() - 1);
-    }
-    cell_start.push_back(static_cast<cl_uint>(order.size()));
+      cells_begun[half] = begun;
+    });
+    cell_keys.resize(cells_begun[0] + cells_begun[1]);
+    cell_start.resize(cell_keys.size() + 1);
+    in_indexed_halves(n_points, parallel, [&](int half, std::size_t begin, std::size_t end) {
+      std::size_t cell = half == 0 ? 0 : cells_begun[0];  // the next cell's index
+      for (std::size_t n = begin; n < end; ++n) {
+        if (starts_cell(n)) {
+          cell_keys[cell] = order[n].key;
+          cell_start[cell] = static_cast<cl_uint>(n);
+          ++cell;
+        }
+        point_cell[n] = static_cast<cl_uint>(cell - 1);
+      }
+    });
+    cell_start.back() = static_cast<cl_uint>(order.size());
     choose_next_reach();
     build_rows();
     build_groups();
@@ -361,8 +376,9 @@ struct CellGrid {
 
   // Sorts the entries by key, then x, then point, for cells of nx by ny by nz: a stable radix
   // sort of (the cell's index in the grid's box, point) packed in 64 bits, 11 bits a pass (2
-  // passes on the simulated room), then each cell's few points by x, two threads taking a half
-  // of the cells (std::sort of the entries took 58 ms of a 1 M-point build, bench/RESULTS.md).
+  // passes on the simulated room), each pass on two threads, then each cell's few points by x,
+  // two threads taking a half of the cells (std::sort of the entries took 58 ms of a 1 M-point
+  // build, bench/RESULTS.md).
   // The order is total: the same on every run and thread count.
   void sort_entries(std::vector<Entry>* entries, std::uint64_t nx, std::uint64_t ny,
                     std::uint64_t nz) {
@@ -376,28 +392,49 @@ struct CellGrid {
     const std::uint64_t base = static_cast<std::uint64_t>(reach), mask = (1ULL << kKeyBits) - 1;
     packed.resize(v.size());
     packed_scratch.resize(v.size());
-    std::uint64_t most = 0;
-    for (std::size_t i = 0; i < v.size(); ++i) {  // v is in point order here
-      const std::uint64_t key = v[i].key;
-      const std::uint64_t index =
-          (((key >> (2 * kKeyBits)) - base) * ny + (((key >> kKeyBits) & mask) - base)) * nx +
-          ((key & mask) - base);
-      most = std::max(most, index);
-      packed[i] = index << 32 | v[i].point;
-    }
-    if (most >> bits != 0) {  // a cell outside the box: cannot happen, but never sort wrongly
+    std::uint64_t most[2] = {0, 0};
+    in_indexed_halves(v.size(), true, [&](int half, std::size_t begin, std::size_t end) {
+      std::uint64_t most_here = 0;
+      for (std::size_t i = begin; i < end; ++i) {  // v is in point order here
+        const std::uint64_t key = v[i].key;
+        const std::uint64_t index =
+            (((key >> (2 * kKeyBits)) - base) * ny + (((key >> kKeyBits) & mask) - base)) * nx +
+            ((key & mask) - base);
+        most_here = std::max(most_here, index);
+        packed[i] = index << 32 | v[i].point;
+      }
+      most[half] = most_here;
+    });
+    if (std::max(most[0], most[1]) >> bits != 0) {  // outside the box: never sort wrongly
       sort_in_two_halves(entries);
       return;
     }
+    // Each half counts its digits, then writes its entries after the same digit's entries of the
+    // half before it: stable, the order one thread would give.
     constexpr int kDigitBits = 11;
     constexpr std::size_t kBuckets = std::size_t{1} << kDigitBits;
-    std::vector<std::size_t> start(kBuckets + 1);
+    std::vector<std::size_t> next[2] = {std::vector<std::size_t>(kBuckets),
+                                        std::vector<std::size_t>(kBuckets)};
     for (int shift = 32; shift < 32 + bits; shift += kDigitBits) {
-      std::fill(start.begin(), start.end(), 0);
-      for (const std::uint64_t x : packed) ++start[((x >> shift) & (kBuckets - 1)) + 1];
-      for (std::size_t d = 0; d < kBuckets; ++d) start[d + 1] += start[d];
-      for (const std::uint64_t x : packed)
-        packed_scratch[start[(x >> shift) & (kBuckets - 1)]++] = x;
+      in_indexed_halves(packed.size(), true, [&](int half, std::size_t begin, std::size_t end) {
+        std::vector<std::size_t>& count = next[half];
+        std::fill(count.begin(), count.end(), 0);
+        for (std::size_t i = begin; i < end; ++i) ++count[(packed[i] >> shift) & (kBuckets - 1)];
+      });
+      std::size_t at = 0;
+      for (std::size_t d = 0; d < kBuckets; ++d) {
+        const std::size_t first = next[0][d], second = next[1][d];
+        next[0][d] = at;
+        next[1][d] = at + first;
+        at += first + second;
+      }
+      in_indexed_halves(packed.size(), true, [&](int half, std::size_t begin, std::size_t end) {
+        std::vector<std::size_t>& to = next[half];
+        for (std::size_t i = begin; i < end; ++i) {
+          const std::uint64_t x = packed[i];
+          packed_scratch[to[(x >> shift) & (kBuckets - 1)]++] = x;
+        }
+      });
       packed.swap(packed_scratch);
     }
     radix_scratch.swap(v);  // the entries in point order
