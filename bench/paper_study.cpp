@@ -76,7 +76,11 @@ int main(int argc, char** argv) {
   CostOptions cost_flags;          // the fields the flags below set, at the library's defaults
   double plane_max_tilt_deg = 90;  // any normal
   int correction_positions = 0;
+  std::string precision = "double";
   app.add_option("--envs", envs, "Environments, comma-separated")->capture_default_str();
+  app.add_option("--precision", precision, "The device grid's pair maths (rqecal --precision)")
+      ->check(CLI::IsMember({"double", "float"}))
+      ->capture_default_str();
   app.add_option("--seeds", seeds, "Trajectories per environment (seeds 1..N)")
       ->capture_default_str();
   app.add_option("--duration", duration, "Log length, s")->capture_default_str();
@@ -206,6 +210,8 @@ int main(int argc, char** argv) {
                  "after each round here, so that one run measures the rounds paired");
   app.add_option("--out", out, "Output prefix (writes <out>.csv and <out>.md)")->required();
   CLI11_PARSE(app, argc, argv);
+  OpenClOptions grid;
+  grid.grid_float = precision == "float";
   std::array<double, 7> bounds;
   bounds.fill(INFINITY);
   if (!max_errors.empty()) {
@@ -337,7 +343,7 @@ int main(int argc, char** argv) {
           run_correction.position_axes = correction_positions;
         }
         const CorrectedCalibrationReport corrected = calibrate_correcting_poses(
-            scans, poses, cost_options, stages, options, [] { return make_opencl_backend(); },
+            scans, poses, cost_options, stages, options, [&] { return make_opencl_backend(grid); },
             correction_rounds, white_rotation, run_correction);
         r = corrected.calibration;
         for (const PoseCorrectionReport& c : corrected.corrections) {
@@ -366,7 +372,7 @@ int main(int argc, char** argv) {
                       error_fields(signed_errors(end.best, log.truth)).c_str(), end.best_cost);
         rounds += buf;
       }
-      CostFunction cost_function(scans, poses, cost_options, make_opencl_backend());
+      CostFunction cost_function(scans, poses, cost_options, make_opencl_backend(grid));
       const double truth_cost = cost_function.evaluate(log.truth).cost;
       const std::array<double, 7> d = signed_errors(r.result, log.truth);
       std::fprintf(stderr, "signed %s %d: %.3f %.3f %.3f mm %.4f %.4f %.4f deg %.4f e-3\n",
