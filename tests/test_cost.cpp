@@ -511,6 +511,26 @@ TEST(OpenCl, FloatGridMatchesBruteForceFarFromTheOrigin) {
   }
 }
 
+// Float rounds a coordinate to the cloud's extent x 2^-24, so a float grid refuses clouds over
+// 1 km, naming the option to use instead; double takes them.
+TEST(OpenCl, FloatGridRefusesCloudsOverOneKilometre) {
+  OpenClOptions single;
+  single.grid_float = true;
+  WorldCloud cloud = random_cloud(200, false, 3);
+  cloud.p_G.back().x() += 1200;
+  EXPECT_EQ(make_opencl_backend()->grid_sum(cloud, {0.2, 0.04}).pairs,
+            brute_force(cloud, 0.2, 0.04).pairs);
+  try {
+    make_opencl_backend(single)->grid_sum(cloud, {0.2, 0.04});
+    ADD_FAILURE() << "no error";
+  } catch (const Error& e) {
+    EXPECT_NE(std::string(e.what()).find("use --precision double"), std::string::npos) << e.what();
+  }
+  cloud.p_G.back().x() -= 400;  // 800 m: taken
+  EXPECT_EQ(make_opencl_backend(single)->grid_sum(cloud, {0.2, 0.04}).pairs,
+            brute_force(cloud, 0.2, 0.04).pairs);
+}
+
 // The plane kernel's metric (n, w) in float, per pair and per point, against the double grid.
 TEST(OpenCl, FloatGridMetricMatchesDouble) {
   OpenClOptions single;

@@ -231,9 +231,9 @@ struct CostFlags {
                     "$RQECAL_OPENCL_DEVICE, else the first with double precision)");
     cmd->add_option("--precision", precision,
                     "The device grid's pair arithmetic: double, or float (coordinates relative "
-                    "to the grid's corner, the sums still exact integers: the cost within "
-                    "1e-7 relative of double's, 1.2-1.3x faster per evaluation on sparse logs, "
-                    "none on dense ones; bench/RESULTS.md)")
+                    "to the grid's corner, rounded to the cloud's extent x 2^-24, so clouds up "
+                    "to 1 km; the sums still exact integers; the cost within 1e-7 relative of "
+                    "double's, 1.15-1.6x faster; bench/RESULTS.md)")
         ->check(CLI::IsMember({"double", "float"}))
         ->capture_default_str();
   }
