@@ -23,7 +23,8 @@ inline long key_z(const ulong key) { return (long)(key >> (2 * KEY_BITS)); }
 #define SHORT_ROW 64
 
 // The pair maths' type: double, or with GRID_FLOAT float (positions relative to the grid's corner,
-// so that a float's 24 bits resolve micrometres; the sums stay exact integers either way).
+// so a float's 24 bits span the cloud's extent: 1 um at 16 m; the host refuses clouds over 1 km;
+// the sums stay exact integers either way).
 #if GRID_FLOAT
 #define GREAL float
 #define GREALV XCAT(float, VW)
