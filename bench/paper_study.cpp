@@ -76,10 +76,12 @@ int main(int argc, char** argv) {
   CostOptions cost_flags;          // the fields the flags below set, at the library's defaults
   double plane_max_tilt_deg = 90;  // any normal
   int correction_positions = 0;
-  std::string precision = "double";
+  std::string precision = "auto";
   app.add_option("--envs", envs, "Environments, comma-separated")->capture_default_str();
-  app.add_option("--precision", precision, "The device grid's pair maths (rqecal --precision)")
-      ->check(CLI::IsMember({"double", "float"}))
+  app.add_option("--precision", precision,
+                 "The device grid's pair maths (rqecal calibrate --precision): auto, double or "
+                 "float")
+      ->check(CLI::IsMember({"auto", "double", "float"}))
       ->capture_default_str();
   app.add_option("--seeds", seeds, "Trajectories per environment (seeds 1..N)")
       ->capture_default_str();
@@ -211,7 +213,6 @@ int main(int argc, char** argv) {
   app.add_option("--out", out, "Output prefix (writes <out>.csv and <out>.md)")->required();
   CLI11_PARSE(app, argc, argv);
   OpenClOptions grid;
-  grid.grid_float = precision == "float";
   std::array<double, 7> bounds;
   bounds.fill(INFINITY);
   if (!max_errors.empty()) {
@@ -319,6 +320,9 @@ int main(int argc, char** argv) {
         stage.planes = planes_coarse;
       }
       stages.push_back({sigma, radius});
+      grid.grid_float =
+          precision == "float" ||
+          (precision == "auto" && float_grid_fits(scans, poses, options, cost_options, stages));
       // Per (stage, round): the stage's evaluations and best point when the round ended.
       struct RoundEnd {
         int evaluations;
@@ -436,13 +440,13 @@ int main(int argc, char** argv) {
       "\nEach cell: rqecal mean (std) / the paper's mean absolute error. %s cost, %s kernel%s, %s "
       "cutoff, schedule %s, sigma %.3g m%s, %s, %d seeds, %.0f s logs, %.2f° beams, pose "
       "noise %.3g m / %.3g°%s, pose smoothing %.2f s, pose correction %d rounds, range smoothing "
-      "%.3g°, thinning %zu%s%s; %.0f s in all.\n",
+      "%.3g°, thinning %zu%s%s, precision %s; %.0f s in all.\n",
       cost.c_str(), resolved.plane_kernel ? "plane" : "isotropic", kernel_note.c_str(),
       cutoff.c_str(), schedule.c_str(), sigma, radius_note.c_str(),
       fix_scale ? "scale held (6-DoF)" : "all seven parameters", static_cast<int>(seed_ids.size()),
       duration, beam_deg, noise_pos, noise_rot_deg, noise_seed_note.c_str(), smooth,
       correction_rounds, smooth_ranges_deg, thin, stride_note.c_str(), search_note.c_str(),
-      total_seconds);
+      precision.c_str(), total_seconds);
   md += buf;
   write_text_file(out + ".csv", csv);
   write_text_file(out + ".md", md);

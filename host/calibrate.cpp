@@ -328,4 +328,35 @@ CalibrationReport calibrate_coarse_to_fine(
   return total;
 }
 
+double world_extent_bound(const LidarLog& log, const Trajectory& trajectory,
+                          const CalibrateOptions& options) {
+  Eigen::Vector3d lo = Eigen::Vector3d::Constant(std::numeric_limits<double>::infinity());
+  Eigen::Vector3d hi = -lo;
+  for (const Pose& pose : trajectory.poses()) {
+    lo = lo.cwiseMin(pose.t_G_C);
+    hi = hi.cwiseMax(pose.t_G_C);
+  }
+  double reach = 0;  // the farthest return from the lidar, m
+  for (const Eigen::Vector3d& p : log.points_L) reach = std::max(reach, p.norm());
+  const Calibration& centre = options.box_centre.value_or(options.initial);
+  const double lever = centre.t_C_L().norm() + std::sqrt(3.0) * options.max_translation;
+  const double scale = centre.scale * (1 + options.max_scale_change);
+  const double span = trajectory.poses().empty() ? 0 : (hi - lo).maxCoeff();
+  return span * scale + 2 * (reach + lever);
+}
+
+bool float_grid_fits(const LidarLog& log, const Trajectory& trajectory,
+                     const CalibrateOptions& options, const CostOptions& cost_options,
+                     const std::vector<KernelStage>& stages) {
+  // The grid's box is the cloud's widened by radius + skin on each side (a default skin is at
+  // most half the radius: CostFunction::set_default_skin).
+  double margin = 0;
+  for (const KernelStage& stage : stages) {
+    const double r = stage.radius > 0 ? stage.radius
+                                      : cost_options.radius_stddevs * std::sqrt(2.0) * stage.sigma;
+    margin = std::max(margin, r + (stage.skin >= 0 ? stage.skin : 0.5 * r));
+  }
+  return world_extent_bound(log, trajectory, options) + 2 * margin <= kGridFloatMaxExtent;
+}
+
 }  // namespace rqecal

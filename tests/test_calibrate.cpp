@@ -217,3 +217,56 @@ TEST(Calibrate, InvalidOptionsAreReported) {
   options.box_centre = far;
   EXPECT_THROW(calibrate(cost, options), Error);
 }
+
+// The longest side of the world cloud at the box's corners (translation, rotation and scale at
+// their limits, 2^7 of them) and at its centre, projected: the bound must hold for each.
+TEST(Calibrate, WorldExtentBoundHoldsAtTheSearchBoxsCorners) {
+  const ShortLog s = short_log(4);
+  CalibrateOptions options;
+  options.initial = s.log.truth;
+  const double bound = world_extent_bound(s.scans, s.poses, options);
+  double widest = 0;
+  WorldCloud cloud;
+  for (int corner = 0; corner <= 1 << 7; ++corner) {
+    Calibration c = options.initial;
+    if (corner < 1 << 7) {
+      const auto sign = [corner](int bit) { return (corner >> bit & 1) ? 1.0 : -1.0; };
+      c.x += sign(0) * options.max_translation;
+      c.y += sign(1) * options.max_translation;
+      c.z += sign(2) * options.max_translation;
+      c.roll += sign(3) * options.max_rotation;
+      c.pitch += sign(4) * options.max_rotation;
+      c.yaw += sign(5) * options.max_rotation;
+      c.scale *= 1 + sign(6) * options.max_scale_change;
+    }
+    project(s.scans, s.poses, c, Matrix6d::Zero(), &cloud);
+    Eigen::Vector3d lo = cloud.p_G.front(), hi = lo;
+    for (const Eigen::Vector3d& p : cloud.p_G) {
+      lo = lo.cwiseMin(p);
+      hi = hi.cwiseMax(p);
+    }
+    widest = std::max(widest, (hi - lo).maxCoeff());
+  }
+  EXPECT_LE(widest, bound);
+  EXPECT_GT(widest, 0.5 * bound);  // a bound, not a guess far above
+}
+
+// A float grid takes the room; a trajectory 2 km long it does not, nor a lidar reaching 600 m.
+TEST(Calibrate, FloatGridFitsTheRoomButNotAKilometreTrack) {
+  const ShortLog s = short_log(2);
+  CalibrateOptions options;
+  options.initial = s.log.truth;
+  const CostOptions cost;
+  const std::vector<KernelStage> stages = default_coarse_stages(cost.sigma, cost.radius);
+  EXPECT_TRUE(float_grid_fits(s.scans, s.poses, options, cost, stages));
+
+  std::vector<Pose> poses = s.poses.poses();
+  for (std::size_t k = 0; k < poses.size(); ++k) {
+    poses[k].t_G_C.x() += 2000.0 * static_cast<double>(k) / static_cast<double>(poses.size());
+  }
+  EXPECT_FALSE(float_grid_fits(s.scans, Trajectory(poses), options, cost, stages));
+
+  LidarLog far = s.scans;
+  far.points_L.front() = Eigen::Vector3d(600, 0, 0);
+  EXPECT_FALSE(float_grid_fits(far, s.poses, options, cost, stages));
+}

@@ -240,6 +240,10 @@ TEST(Cli, UnknownOptionsAndNamesAreRejected) {
               std::string::npos)
         << option << ": " << r.output;
   }
+  r = run("cost --poses " + poses + " --scans " + scans +
+          " --calib 0,0,0,0,0,0,1 --precision auto");  // calibrate's only
+  EXPECT_NE(r.code, 0);
+  EXPECT_NE(r.output.find("--precision"), std::string::npos) << r.output;
   r = run("frobnicate");
   EXPECT_NE(r.code, 0);
 }
@@ -302,6 +306,8 @@ TEST(Cli, CalibrateIgnoresTheWorldFrameAndTheClock) {
     const nlohmann::json a = calibrate(as_bundled, kernel.flags);
     EXPECT_EQ(a["kernel"], kernel.name);
     EXPECT_EQ(a["coarse_kernel"], "isotropic");
+    EXPECT_EQ(a["precision_requested"], "auto");
+    EXPECT_EQ(a["precision"], "float");  // a room: far under a float grid's 1 km
     const nlohmann::json ca = a["calibration"], cb = calibrate(moved, kernel.flags)["calibration"];
     for (const char* k : {"x", "y", "z"}) {
       EXPECT_NEAR(ca[k].get<double>(), cb[k].get<double>(), kernel.mm * 1e-3) << k;

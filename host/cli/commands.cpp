@@ -106,7 +106,7 @@ json calibration_json(const Calibration& c) {
 // Flags shared by `cost` and `calibrate`.
 struct CostFlags {
   std::string poses, scans, backend = "opencl", device, neighbours = "grid", cost, cutoff = "auto",
-                            kernel = "auto", precision = "double";
+                            kernel = "auto", precision;
   CostOptions options;
   double pose_sigma_rot_deg = 0;
   double plane_max_tilt_deg = 90;
@@ -117,8 +117,9 @@ struct CostFlags {
   // The cost command defaults to the paper's plain sum; calibrate and sweep to the best-measured
   // pipeline (docs/cost.md): per-point mean cost, smoothed poses and ranges.
   CostFlags(std::string default_cost, double default_smooth_poses, double default_smooth_ranges,
-            std::string default_thin = "1")
+            std::string default_thin = "1", std::string default_precision = "double")
       : cost(std::move(default_cost)),
+        precision(std::move(default_precision)),
         smooth_poses(default_smooth_poses),
         smooth_ranges_deg(default_smooth_ranges),
         thin(std::move(default_thin)) {}
@@ -233,8 +234,15 @@ struct CostFlags {
                     "The device grid's pair arithmetic: double, or float (coordinates relative "
                     "to the grid's corner, rounded to the cloud's extent x 2^-24, so clouds up "
                     "to 1 km; the sums still exact integers; the cost within 1e-7 relative of "
-                    "double's, 1.15-1.6x faster; bench/RESULTS.md)")
-        ->check(CLI::IsMember({"double", "float"}))
+                    "double's, 1.15-1.6x faster; bench/RESULTS.md)" +
+                        std::string(precision == "auto"
+                                        ? "; auto: float where the search's cloud spans at most "
+                                          "1 km (over the paper study float moved no error "
+                                          "beyond its spread), else double"
+                                        : ""))
+        ->check(CLI::IsMember(precision == "auto"
+                                  ? std::vector<std::string>{"auto", "double", "float"}
+                                  : std::vector<std::string>{"double", "float"}))
         ->capture_default_str();
   }
 
@@ -366,7 +374,8 @@ void add_cost_command(CLI::App& app) {
 
 void add_calibrate_command(CLI::App& app) {
   auto* cmd = app.add_subcommand("calibrate", "Find the calibration that minimises the cost");
-  auto flags = std::make_shared<CostFlags>("point-mean", kSmoothPoses, kSmoothRangesDeg, "auto");
+  auto flags =
+      std::make_shared<CostFlags>("point-mean", kSmoothPoses, kSmoothRangesDeg, "auto", "auto");
   flags->add(cmd);
   struct Args {
     std::string init, estimate = "scale", fix, out, schedule = "auto", correct_poses = "auto";
@@ -506,6 +515,13 @@ void add_calibrate_command(CLI::App& app) {
     KernelStage last{cost_options.sigma, cost_options.radius};
     last.skin = a->skin;
     all_stages.push_back(last);
+    const std::string precision_requested = flags->precision;
+    if (flags->precision == "auto") {
+      const bool grid = flags->backend == "opencl" && flags->neighbours == "grid";
+      flags->precision = grid && float_grid_fits(log, trajectory, options, cost_options, all_stages)
+                             ? "float"
+                             : "double";
+    }
     const CorrectedCalibrationReport corrected = calibrate_correcting_poses(
         log, trajectory, cost_options, all_stages, options, [&] { return flags->make(); },
         correction_rounds, white_rotation, PoseCorrectionOptions{});
@@ -555,6 +571,7 @@ void add_calibrate_command(CLI::App& app) {
                       {"backend", backend->name()},
                       {"device", backend->device()},
                       {"precision", flags->precision},
+                      {"precision_requested", precision_requested},
                       {"points", r.final_evaluation.points},
                       {"pairs", r.final_evaluation.pairs},
                       {"scans_used", r.final_evaluation.scans_used},
@@ -584,12 +601,12 @@ void add_calibrate_command(CLI::App& app) {
         "  roll %.3f deg  pitch %.3f deg  yaw %.3f deg\n"
         "  scale %.5f  time offset %.4f s\n"
         "%s\n"
-        "%zu points, %llu pairs, r = %.4g m, %zu scans (%zu dropped), %s on %s\n",
+        "%zu points, %llu pairs, r = %.4g m, %zu scans (%zu dropped), %s on %s, %s\n",
         c.x, c.y, c.z, rad2deg(c.roll), rad2deg(c.pitch), rad2deg(c.yaw), c.scale, c.time_offset,
         r.BriefReport().c_str(), r.final_evaluation.points,
         static_cast<unsigned long long>(r.final_evaluation.pairs), radius,
         r.final_evaluation.scans_used, r.final_evaluation.scans_dropped, backend->name().c_str(),
-        backend->device().c_str());
+        backend->device().c_str(), flags->precision.c_str());
     if (thin_used > 1) {
       std::printf("thinned: 1 return in %zu of each scan (--thin 1 keeps all)\n", thin_used);
     }

@@ -167,10 +167,6 @@ std::shared_ptr<Runtime> runtime_for(const cl::Device& device, int work_group_si
 struct CellGrid {
   static constexpr int kKeyBits = 21;  // per axis, as KEY_BITS in rqe_grid.cl
   static constexpr std::size_t kLargeSort = 100000;  // from here two threads sort, by radix
-  // m: the longest cloud a float grid takes. Along a cloud of 1 km, float's rounding of the
-  // coordinates moved the per-point mean by 4 % of what a 0.1 mm step moves it (20 % at 4 km,
-  // 0.3 % at 100 m; bench/RESULTS.md).
-  static constexpr double kFloatMaxExtent = 1000;
   struct Entry {
     std::uint64_t key;
     double x;
@@ -238,14 +234,14 @@ struct CellGrid {
     lo = half_lo[0].cwiseMin(half_lo[1]);
     const Eigen::Vector3d hi = half_hi[0].cwiseMax(half_hi[1]);
     extent = (hi - lo).maxCoeff() + 2 * (radius + skin);
-    if (single && extent > kFloatMaxExtent) {
+    if (single && extent > kGridFloatMaxExtent) {
       char message[320];
       std::snprintf(message, sizeof message,
                     "OpenCL grid: the cloud spans %.0f m, more than --precision float takes "
                     "(%.0f m: it rounds a coordinate to the cloud's extent x 2^-24, 60 um at 1 km, "
                     "where that starts to rival a 0.1 mm step of the search); use --precision "
                     "double",
-                    extent, kFloatMaxExtent);
+                    extent, kGridFloatMaxExtent);
       throw Error(message);
     }
     const double limit = static_cast<double>((1ULL << kKeyBits) - 2);

@@ -77,6 +77,10 @@ struct OpenClOptions {
   // still exact integers; double otherwise. Not the CPU reference's bits.
   bool grid_float = false;
 };
+// m: the longest cloud a float grid takes. Float rounds a coordinate to the cloud's extent x
+// 2^-24; along 1 km that moved the per-point mean by 4 % of what a 0.1 mm step moves it (20 % at
+// 4 km, 0.3 % at 100 m; bench/RESULTS.md).
+constexpr double kGridFloatMaxExtent = 1000;
 std::unique_ptr<CostBackend> make_opencl_backend(const OpenClOptions& options = {});
 
 // "cpu" or "opencl".

@@ -113,4 +113,18 @@ CalibrationReport calibrate_coarse_to_fine(
     const std::vector<KernelStage>& stages, const CalibrateOptions& options,
     const std::function<std::unique_ptr<CostBackend>()>& make_backend);
 
+// An upper bound on the longest side of the world cloud anywhere in the search box, m: the
+// trajectory's box at the largest scale the box allows, widened on each side by the farthest
+// return and the largest lever arm. A float grid (OpenClOptions::grid_float) takes clouds up to
+// kGridFloatMaxExtent.
+double world_extent_bound(const LidarLog& log, const Trajectory& trajectory,
+                          const CalibrateOptions& options);
+// Whether a float grid takes every cloud of a search with these stages (calibrate_coarse_to_fine,
+// the last stage included): world_extent_bound, widened by the widest stage's radius and skin on
+// each side, within kGridFloatMaxExtent. A radius of 0 is taken as derived without pose
+// covariance.
+bool float_grid_fits(const LidarLog& log, const Trajectory& trajectory,
+                     const CalibrateOptions& options, const CostOptions& cost_options,
+                     const std::vector<KernelStage>& stages);
+
 }  // namespace rqecal
