@@ -76,7 +76,7 @@ int main(int argc, char** argv) {
   CostOptions cost_flags;          // the fields the flags below set, at the library's defaults
   double plane_max_tilt_deg = 90;  // any normal
   int correction_positions = 0;
-  std::string precision = "auto";
+  std::string precision = "double";
   app.add_option("--envs", envs, "Environments, comma-separated")->capture_default_str();
   app.add_option("--precision", precision,
                  "The device grid's pair maths (rqecal calibrate --precision): auto, double or "

@@ -248,6 +248,25 @@ TEST(Cli, UnknownOptionsAndNamesAreRejected) {
   EXPECT_NE(r.code, 0);
 }
 
+// --precision auto takes float for the bundled room (far under a float grid's 1 km) and double
+// where the float grid is not there to take (the cpu backend).
+TEST(Cli, AutoPrecisionTakesFloatWhereTheCloudFits) {
+  const std::string ex = std::string(RQECAL_EXAMPLES) + "/room";
+  const std::string out = ::testing::TempDir() + "/rqecal_cli_auto.json";
+  const std::string args = "calibrate --quiet --poses " + ex + "/poses.txt --scans " + ex +
+                           "/scans.txt --init 0.12,-0.03,0.22,3,-2,6 --schedule none "
+                           "--correct-poses 0 --max-evals 5 --precision auto --out " +
+                           out;
+  for (const char* backend : {"opencl", "cpu"}) {
+    const CliRun r = run(args + " --backend " + backend);
+    ASSERT_EQ(r.code, 0) << r.output;
+    std::ifstream f(out);
+    const nlohmann::json j = nlohmann::json::parse(f);
+    EXPECT_EQ(j["precision_requested"], "auto");
+    EXPECT_EQ(j["precision"], std::string(backend) == "cpu" ? "double" : "float") << backend;
+  }
+}
+
 // The bundled example in another world frame (turned 73 degrees and moved 5.4e6 m, as a GNSS
 // frame) and on another clock (Unix time) is the same log up to rounding, so `rqecal calibrate`
 // must end at the same calibration. Before the partner floor it did not: z 26 mm apart, the
@@ -306,8 +325,8 @@ TEST(Cli, CalibrateIgnoresTheWorldFrameAndTheClock) {
     const nlohmann::json a = calibrate(as_bundled, kernel.flags);
     EXPECT_EQ(a["kernel"], kernel.name);
     EXPECT_EQ(a["coarse_kernel"], "isotropic");
-    EXPECT_EQ(a["precision_requested"], "auto");
-    EXPECT_EQ(a["precision"], "float");  // a room: far under a float grid's 1 km
+    EXPECT_EQ(a["precision_requested"], "double");
+    EXPECT_EQ(a["precision"], "double");
     const nlohmann::json ca = a["calibration"], cb = calibrate(moved, kernel.flags)["calibration"];
     for (const char* k : {"x", "y", "z"}) {
       EXPECT_NEAR(ca[k].get<double>(), cb[k].get<double>(), kernel.mm * 1e-3) << k;

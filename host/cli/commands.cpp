@@ -113,16 +113,19 @@ struct CostFlags {
   double smooth_poses = 0;
   double smooth_ranges_deg = 0;
   std::string thin = "1";
+  bool auto_precision = false;  // --precision auto is offered (calibrate)
 
   // The cost command defaults to the paper's plain sum; calibrate and sweep to the best-measured
   // pipeline (docs/cost.md): per-point mean cost, smoothed poses and ranges.
   CostFlags(std::string default_cost, double default_smooth_poses, double default_smooth_ranges,
-            std::string default_thin = "1", std::string default_precision = "double")
+            std::string default_thin = "1", std::string default_precision = "double",
+            bool allow_auto_precision = false)
       : cost(std::move(default_cost)),
         precision(std::move(default_precision)),
         smooth_poses(default_smooth_poses),
         smooth_ranges_deg(default_smooth_ranges),
-        thin(std::move(default_thin)) {}
+        thin(std::move(default_thin)),
+        auto_precision(allow_auto_precision) {}
 
   void add(CLI::App* cmd) {
     cmd->add_option("--poses", poses, "Egomotion poses, TUM text: t tx ty tz qx qy qz qw")
@@ -230,19 +233,20 @@ struct CostFlags {
     cmd->add_option("--device", device,
                     "OpenCL device: P:D indices or part of its name (default: "
                     "$RQECAL_OPENCL_DEVICE, else the first with double precision)");
-    cmd->add_option("--precision", precision,
-                    "The device grid's pair arithmetic: double, or float (coordinates relative "
-                    "to the grid's corner, rounded to the cloud's extent x 2^-24, so clouds up "
-                    "to 1 km; the sums still exact integers; the cost within 1e-7 relative of "
-                    "double's, 1.15-1.6x faster; bench/RESULTS.md)" +
-                        std::string(precision == "auto"
-                                        ? "; auto: float where the search's cloud spans at most "
-                                          "1 km (over the paper study float moved no error "
-                                          "beyond its spread), else double"
-                                        : ""))
-        ->check(CLI::IsMember(precision == "auto"
-                                  ? std::vector<std::string>{"auto", "double", "float"}
-                                  : std::vector<std::string>{"double", "float"}))
+    cmd->add_option(
+           "--precision", precision,
+           "The device grid's pair arithmetic: double, or float (coordinates relative "
+           "to the grid's corner, rounded to the cloud's extent x 2^-24, so clouds up "
+           "to 1 km; the sums still exact integers; the cost within 1e-7 relative of "
+           "double's, 1.15-1.6x faster; bench/RESULTS.md)" +
+               std::string(auto_precision ? "; auto: float where the search's cloud spans at most "
+                                            "1 km, else double (over the paper study float moved "
+                                            "no mean error beyond its spread, but it sent one "
+                                            "search of nine on another simulator to another "
+                                            "basin, 1.2 deg off)"
+                                          : ""))
+        ->check(CLI::IsMember(auto_precision ? std::vector<std::string>{"auto", "double", "float"}
+                                             : std::vector<std::string>{"double", "float"}))
         ->capture_default_str();
   }
 
@@ -374,8 +378,10 @@ void add_cost_command(CLI::App& app) {
 
 void add_calibrate_command(CLI::App& app) {
   auto* cmd = app.add_subcommand("calibrate", "Find the calibration that minimises the cost");
-  auto flags =
-      std::make_shared<CostFlags>("point-mean", kSmoothPoses, kSmoothRangesDeg, "auto", "auto");
+  // Double by default: float's rounding sent one search of nine on the independent simulator
+  // to another basin (bench/RESULTS.md, "Float pair maths"); auto opts in.
+  auto flags = std::make_shared<CostFlags>("point-mean", kSmoothPoses, kSmoothRangesDeg, "auto",
+                                           "double", /*allow_auto_precision=*/true);
   flags->add(cmd);
   struct Args {
     std::string init, estimate = "scale", fix, out, schedule = "auto", correct_poses = "auto";
