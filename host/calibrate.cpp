@@ -265,8 +265,7 @@ CalibrationReport calibrate(CostFunction& cost, const CalibrateOptions& options)
 namespace rqecal {
 
 std::vector<KernelStage> default_coarse_stages(double sigma, double radius) {
-  // The radius CostFunction derives without pose covariance.
-  const double r = radius > 0 ? radius : CostOptions{}.radius_stddevs * std::sqrt(2.0) * sigma;
+  const double r = radius_without_pose_noise(radius, sigma, CostOptions{}.radius_stddevs);
   std::vector<KernelStage> stages = {{4 * sigma, 4 * r, 8, kCoarseStageXtol},
                                       {2 * sigma, 2 * r, 4, kCoarseStageXtol}};
   for (KernelStage& stage : stages) {
@@ -352,8 +351,8 @@ bool float_grid_fits(const LidarLog& log, const Trajectory& trajectory,
   // most half the radius: CostFunction::set_default_skin).
   double margin = 0;
   for (const KernelStage& stage : stages) {
-    const double r = stage.radius > 0 ? stage.radius
-                                      : cost_options.radius_stddevs * std::sqrt(2.0) * stage.sigma;
+    const double r =
+        radius_without_pose_noise(stage.radius, stage.sigma, cost_options.radius_stddevs);
     margin = std::max(margin, r + (stage.skin >= 0 ? stage.skin : 0.5 * r));
   }
   return world_extent_bound(log, trajectory, options) + 2 * margin <= kGridFloatMaxExtent;

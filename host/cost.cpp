@@ -162,6 +162,10 @@ KernelParams CostFunction::kernel_params() const {
   return p;
 }
 
+double radius_without_pose_noise(double radius, double sigma, double radius_stddevs) {
+  return radius > 0 ? radius : radius_stddevs * std::sqrt(2.0) * sigma;
+}
+
 PlaneOptions plane_options(const CostOptions& options) {
   PlaneOptions planes;
   planes.flatness = options.plane_flatness;

@@ -126,8 +126,7 @@ class PoseCorrectionObjective::Impl {
         position_axes_(position_prior_std > 0 ? position_axes : 0),
         joint_(joint_calibration) {
     if (position_axes_ > 0) nodes_.delta.assign(nodes_.theta.size(), Eigen::Vector3d::Zero());
-    radius_ = cost_options.radius > 0 ? cost_options.radius
-                                      : cost_options.radius_stddevs * std::sqrt(2.0) * sigma_;
+    radius_ = radius_without_pose_noise(cost_options.radius, sigma_, cost_options.radius_stddevs);
     skin_ = 0.25 * radius_;
     planes_ = plane_options(cost_options);
   }

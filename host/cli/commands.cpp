@@ -106,7 +106,7 @@ json calibration_json(const Calibration& c) {
 // Flags shared by `cost` and `calibrate`.
 struct CostFlags {
   std::string poses, scans, backend = "opencl", device, neighbours = "grid", cost, cutoff = "auto",
-                            kernel = "auto", precision;
+                            kernel = "auto", precision = "double";
   CostOptions options;
   double pose_sigma_rot_deg = 0;
   double plane_max_tilt_deg = 90;
@@ -118,10 +118,8 @@ struct CostFlags {
   // The cost command defaults to the paper's plain sum; calibrate and sweep to the best-measured
   // pipeline (docs/cost.md): per-point mean cost, smoothed poses and ranges.
   CostFlags(std::string default_cost, double default_smooth_poses, double default_smooth_ranges,
-            std::string default_thin = "1", std::string default_precision = "double",
-            bool allow_auto_precision = false)
+            std::string default_thin = "1", bool allow_auto_precision = false)
       : cost(std::move(default_cost)),
-        precision(std::move(default_precision)),
         smooth_poses(default_smooth_poses),
         smooth_ranges_deg(default_smooth_ranges),
         thin(std::move(default_thin)),
@@ -381,7 +379,7 @@ void add_calibrate_command(CLI::App& app) {
   // Double by default: float's rounding sent one search of nine on the independent simulator
   // to another basin (bench/RESULTS.md, "Float pair maths"); auto opts in.
   auto flags = std::make_shared<CostFlags>("point-mean", kSmoothPoses, kSmoothRangesDeg, "auto",
-                                           "double", /*allow_auto_precision=*/true);
+                                           /*allow_auto_precision=*/true);
   flags->add(cmd);
   struct Args {
     std::string init, estimate = "scale", fix, out, schedule = "auto", correct_poses = "auto";

@@ -80,6 +80,10 @@ struct CostOptions {
   bool IsValid(std::string* why) const;
 };
 
+// `radius` where set (> 0), else the radius CostFunction derives for kernel width `sigma`
+// without pose covariance: radius_stddevs * sqrt(2) * sigma.
+double radius_without_pose_noise(double radius, double sigma, double radius_stddevs);
+
 // The normals' options that `options` gives (flatness, softness, tilt).
 PlaneOptions plane_options(const CostOptions& options);
 // The plane kernel's metric a n n^T + (1 - a) I of one surface as the covariance slots hold it
