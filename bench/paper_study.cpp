@@ -64,6 +64,7 @@ int main(int argc, char** argv) {
   std::string seed_list;
   std::uint32_t noise_seed = 0;
   double highpass = 0;
+  double motion_rotation_deg = 15;  // SimOptions' default, deg2rad(15) to the bit
   int restarts = CalibrateOptions{}.restarts, coarse_restarts = -1;
   double xtol = CalibrateOptions{}.xtol;
   std::uint32_t min_scan_gap = CostOptions{}.min_scan_gap;
@@ -94,6 +95,9 @@ int main(int argc, char** argv) {
   app.add_option("--pose-noise-pos", noise_pos, "Simulated pose position noise, m")
       ->capture_default_str();
   app.add_option("--pose-noise-rot-deg", noise_rot_deg, "Simulated pose rotation noise, degrees")
+      ->capture_default_str();
+  app.add_option("--motion-rotation-deg", motion_rotation_deg,
+                 "Research: the simulated platform's roll and pitch amplitude, degrees (yaw: 4x)")
       ->capture_default_str();
   app.add_option("--cutoff", cutoff, "hard or taper")->capture_default_str();
   app.add_option("--schedule", schedule, "auto (coarse stages first, as rqecal calibrate) or none")
@@ -277,6 +281,7 @@ int main(int argc, char** argv) {
       sim.pose_noise_rot = deg2rad(noise_rot_deg);
       sim.range_noise = range_noise;
       sim.pose_noise_highpass = highpass;
+      sim.motion_rotation = deg2rad(motion_rotation_deg);
       const SimLog log = simulate(sim);
       const LidarLog raw = log.lidar_log();
       const LidarLog scans = raw.prepared(deg2rad(smooth_ranges_deg), thin);
@@ -418,7 +423,9 @@ int main(int argc, char** argv) {
   const std::string noise_seed_note =
       unless(noise_seed == 0, " (noise seed " + std::to_string(noise_seed) + ")") +
       unless(highpass == 0,
-             " less its slow part (a moving average of std " + format_g(highpass) + " s)");
+             " less its slow part (a moving average of std " + format_g(highpass) + " s)") +
+      unless(motion_rotation_deg == 15,
+             ", platform roll and pitch amplitude " + format_g(motion_rotation_deg) + "° (yaw 4x)");
   const std::string search_note =
       unless(restarts == CalibrateOptions{}.restarts, ", restarts " + std::to_string(restarts)) +
       unless(xtol == CalibrateOptions{}.xtol, ", xtol " + format_g(xtol)) +
