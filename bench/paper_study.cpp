@@ -65,6 +65,7 @@ int main(int argc, char** argv) {
   std::uint32_t noise_seed = 0;
   double highpass = 0;
   double motion_rotation_deg = 15;  // SimOptions' default, deg2rad(15) to the bit
+  double motion_translation = SimOptions{}.motion_translation;
   int restarts = CalibrateOptions{}.restarts, coarse_restarts = -1;
   double xtol = CalibrateOptions{}.xtol;
   std::uint32_t min_scan_gap = CostOptions{}.min_scan_gap;
@@ -98,6 +99,10 @@ int main(int argc, char** argv) {
       ->capture_default_str();
   app.add_option("--motion-rotation-deg", motion_rotation_deg,
                  "Research: the simulated platform's roll and pitch amplitude, degrees (yaw: 4x)")
+      ->capture_default_str();
+  app.add_option(
+         "--motion-translation", motion_translation,
+         "Research: the simulated platform's translation amplitude per axis, m (z: a third)")
       ->capture_default_str();
   app.add_option("--cutoff", cutoff, "hard or taper")->capture_default_str();
   app.add_option("--schedule", schedule, "auto (coarse stages first, as rqecal calibrate) or none")
@@ -282,6 +287,7 @@ int main(int argc, char** argv) {
       sim.range_noise = range_noise;
       sim.pose_noise_highpass = highpass;
       sim.motion_rotation = deg2rad(motion_rotation_deg);
+      sim.motion_translation = motion_translation;
       const SimLog log = simulate(sim);
       const LidarLog raw = log.lidar_log();
       const LidarLog scans = raw.prepared(deg2rad(smooth_ranges_deg), thin);
@@ -424,8 +430,10 @@ int main(int argc, char** argv) {
       unless(noise_seed == 0, " (noise seed " + std::to_string(noise_seed) + ")") +
       unless(highpass == 0,
              " less its slow part (a moving average of std " + format_g(highpass) + " s)") +
-      unless(motion_rotation_deg == 15,
-             ", platform roll and pitch amplitude " + format_g(motion_rotation_deg) + "° (yaw 4x)");
+      unless(motion_rotation_deg == 15, ", platform roll and pitch amplitude " +
+                                            format_g(motion_rotation_deg) + "° (yaw 4x)") +
+      unless(motion_translation == SimOptions{}.motion_translation,
+             ", platform translation amplitude " + format_g(motion_translation) + " m");
   const std::string search_note =
       unless(restarts == CalibrateOptions{}.restarts, ", restarts " + std::to_string(restarts)) +
       unless(xtol == CalibrateOptions{}.xtol, ", xtol " + format_g(xtol)) +
