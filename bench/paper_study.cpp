@@ -47,9 +47,7 @@ std::string format_g(double v) {
   return text;
 }
 
-}  // namespace
-
-int main(int argc, char** argv) {
+int run_study(int argc, char** argv) {
   CLI::App app{"The paper's simulation study (Sim(3) calibration errors per environment)"};
   std::string envs = "room,parking,plane_city,forest,triangles", cost = "point-mean", out;
   int seeds = 10;
@@ -469,4 +467,17 @@ int main(int argc, char** argv) {
   if (!before_csv.empty()) write_text_file(before_csv, before);
   std::printf("%s", md.c_str());
   return over > 0 ? 1 : 0;
+}
+
+}  // namespace
+
+int main(int argc, char** argv) {
+  // Bad options found past parsing (a simulation the environment cannot hold, say) end with
+  // their message, not an uncaught exception.
+  try {
+    return run_study(argc, argv);
+  } catch (const std::exception& e) {
+    std::fprintf(stderr, "paper_study: %s\n", e.what());
+    return 1;
+  }
 }
