@@ -22,4 +22,11 @@ if(RQECAL_BUILD_TESTS)
                    --max-errors 8,17,107,0.27,0.33,0.54,7.6
                    --out ${CMAKE_CURRENT_BINARY_DIR}/paper_study_reduced)
   set_tests_properties(paper_study_reduced PROPERTIES TIMEOUT 1200)
+  # A simulation the environment cannot hold ends with the simulator's message (printed by
+  # paper_study's own handler, not an uncaught exception's abort).
+  add_test(NAME paper_study_refuses_motion_beyond_the_room
+           COMMAND paper_study --envs room --seeds 1 --duration 1 --motion-translation 2
+                   --out ${CMAKE_CURRENT_BINARY_DIR}/paper_study_refused)
+  set_tests_properties(paper_study_refuses_motion_beyond_the_room PROPERTIES
+                       PASS_REGULAR_EXPRESSION "^paper_study: invalid simulation options: motion_translation")
 endif()
