@@ -62,7 +62,8 @@ int run_study(int argc, char** argv) {
   std::string seed_list;
   std::uint32_t noise_seed = 0;
   double highpass = 0;
-  double motion_rotation_deg = 15;  // SimOptions' default, deg2rad(15) to the bit
+  // Shown as SimOptions' default; applied only when given, so the default keeps its own bits.
+  double motion_rotation_deg = rad2deg(SimOptions{}.motion_rotation);
   double motion_translation = SimOptions{}.motion_translation;
   int restarts = CalibrateOptions{}.restarts, coarse_restarts = -1;
   double xtol = CalibrateOptions{}.xtol;
@@ -95,9 +96,11 @@ int run_study(int argc, char** argv) {
       ->capture_default_str();
   app.add_option("--pose-noise-rot-deg", noise_rot_deg, "Simulated pose rotation noise, degrees")
       ->capture_default_str();
-  app.add_option("--motion-rotation-deg", motion_rotation_deg,
-                 "Research: the simulated platform's roll and pitch amplitude, degrees (yaw: 4x)")
-      ->capture_default_str();
+  const CLI::Option* motion_rotation_flag =
+      app.add_option("--motion-rotation-deg", motion_rotation_deg,
+                     "Research: the simulated platform's roll and pitch amplitude, degrees (yaw: "
+                     "4x)")
+          ->capture_default_str();
   app.add_option(
          "--motion-translation", motion_translation,
          "Research: the simulated platform's translation amplitude per axis, m (z: a third)")
@@ -284,7 +287,7 @@ int run_study(int argc, char** argv) {
       sim.pose_noise_rot = deg2rad(noise_rot_deg);
       sim.range_noise = range_noise;
       sim.pose_noise_highpass = highpass;
-      sim.motion_rotation = deg2rad(motion_rotation_deg);
+      if (motion_rotation_flag->count() > 0) sim.motion_rotation = deg2rad(motion_rotation_deg);
       sim.motion_translation = motion_translation;
       const SimLog log = simulate(sim);
       const LidarLog raw = log.lidar_log();
@@ -428,8 +431,8 @@ int run_study(int argc, char** argv) {
       unless(noise_seed == 0, " (noise seed " + std::to_string(noise_seed) + ")") +
       unless(highpass == 0,
              " less its slow part (a moving average of std " + format_g(highpass) + " s)") +
-      unless(motion_rotation_deg == 15, ", platform roll and pitch amplitude " +
-                                            format_g(motion_rotation_deg) + "° (yaw 4x)") +
+      unless(motion_rotation_flag->count() == 0, ", platform roll and pitch amplitude " +
+                                                     format_g(motion_rotation_deg) + "° (yaw 4x)") +
       unless(motion_translation == SimOptions{}.motion_translation,
              ", platform translation amplitude " + format_g(motion_translation) + " m");
   const std::string search_note =
