@@ -130,6 +130,10 @@ int run_study(int argc, char** argv) {
                  "Research: ramp the flatness test over [flatness / this, flatness x this] "
                  "(1: a step)")
       ->capture_default_str();
+  app.add_option("--plane-normal-radius", cost_flags.plane_normal_radius,
+                 "Research: the plane kernel's normals from neighbours within this radius, m "
+                 "(0: the kernel's radius)")
+      ->capture_default_str();
   app.add_option("--plane-max-tilt-deg", plane_max_tilt_deg,
                  "Research: smear only points whose normal is within this angle of vertical")
       ->capture_default_str();
@@ -446,11 +450,14 @@ int run_study(int argc, char** argv) {
   resolved.kind = cost_kind_from_name(cost);
   set_kernel_from_name(kernel, &resolved);
   const std::string kernel_note =
-      !resolved.plane_kernel ? ""
-                             : " (flatness " + format_g(resolved.plane_flatness) +
-                                   unless(resolved.plane_softness == 1,
-                                          ", softness " + format_g(resolved.plane_softness)) +
-                                   (planes_coarse ? ", every stage" : ", the last stage") + ")";
+      !resolved.plane_kernel
+          ? ""
+          : " (flatness " + format_g(resolved.plane_flatness) +
+                unless(resolved.plane_softness == 1,
+                       ", softness " + format_g(resolved.plane_softness)) +
+                unless(resolved.plane_normal_radius == 0,
+                       ", normals within " + format_g(resolved.plane_normal_radius) + " m") +
+                (planes_coarse ? ", every stage" : ", the last stage") + ")";
   std::snprintf(
       buf, sizeof buf,
       "\nEach cell: rqecal mean (std) / the paper's mean absolute error. %s cost, %s kernel%s, %s "

@@ -159,7 +159,7 @@ class Wander:
 
 # ---------------------------------------------------------------- log
 def simulate(world_name, seed, duration, out, noise_pos=0.05, noise_rot_deg=1.0, scale=None,
-             yaw=None, motion_name='wander'):
+             yaw=None, motion_name='wander', range_noise=0.05):
     rng = np.random.default_rng(seed)
     world = make_world(world_name, rng)
     motion = (Wander if motion_name == 'wander' else Loop)(rng, world_name)
@@ -189,7 +189,7 @@ def simulate(world_name, seed, duration, out, noise_pos=0.05, noise_rot_deg=1.0,
             R, pos = motion.pose(t)
             origin = pos + R.apply(t_C_L)
             ranges = cast(origin, (R * R_C_L).apply(dirs_L), world, range_max)
-            ranges = ranges + 0.05 * rng.standard_normal(n_beams)
+            ranges = ranges + range_noise * rng.standard_normal(n_beams)
             text = ' '.join('nan' if not np.isfinite(r) else f'{r:.4f}' for r in ranges)
             f.write(f'{T0 + t:.6f} {-fov / 2:.10f} {step:.12f} 0.1 {range_max} {text}\n')
     with open(os.path.join(out, 'poses.txt'), 'w') as f:
@@ -222,6 +222,8 @@ def main():
     ap.add_argument('--out', required=True, help='output folder')
     ap.add_argument('--pose-noise-pos', type=float, default=0.05, help='m, per pose and axis')
     ap.add_argument('--pose-noise-rot-deg', type=float, default=1.0, help='per pose and axis')
+    ap.add_argument('--range-noise', type=float, default=0.05,
+                    help='m, per return (the same draws scaled: 0 keeps the scans otherwise)')
     ap.add_argument('--scale', type=float, help='true scale, m per unit (default: drawn)')
     ap.add_argument('--yaw', type=float, help='true yaw, degrees (default: drawn near 180)')
     ap.add_argument('--motion', default='wander', choices=['wander', 'loop'],
@@ -229,7 +231,7 @@ def main():
                          'with tilt, heave and a wobble in yaw')
     a = ap.parse_args()
     simulate(a.world, a.seed, a.duration, a.out, a.pose_noise_pos, a.pose_noise_rot_deg,
-             a.scale, a.yaw, a.motion)
+             a.scale, a.yaw, a.motion, a.range_noise)
 
 
 if __name__ == '__main__':

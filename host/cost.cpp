@@ -72,6 +72,9 @@ bool CostOptions::IsValid(std::string* why) const {
   if (plane_kernel && (pose_sigma_pos > 0 || pose_sigma_rot > 0 || range_sigma > 0)) {
     return bad("plane_kernel replaces the points' covariances: no pose or range sigma with it");
   }
+  if (!(plane_normal_radius >= 0) || !std::isfinite(plane_normal_radius)) {
+    return bad("plane_normal_radius must not be negative");
+  }
   if (!(plane_flatness > 0) || !std::isfinite(plane_flatness)) {
     return bad("plane_flatness must be > 0");
   }
@@ -180,8 +183,9 @@ SymMat3 plane_metric(const SurfaceNormal& surface) {
 }
 
 void CostFunction::estimate_planes() {
-  const std::vector<SurfaceNormal> surfaces =
-      plane_normals(cloud_.p_G, radius_, plane_options(options_));
+  const std::vector<SurfaceNormal> surfaces = plane_normals(
+      cloud_.p_G, options_.plane_normal_radius > 0 ? options_.plane_normal_radius : radius_,
+      plane_options(options_));
   const double s2 = options_.plane_smear * options_.plane_smear;
   const Eigen::Matrix3d I = Eigen::Matrix3d::Identity();
   plane_cov_.resize(surfaces.size());

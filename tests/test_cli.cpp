@@ -232,7 +232,8 @@ TEST(Cli, UnknownOptionsAndNamesAreRejected) {
         << rounds << ": " << r.output;
   }
   for (const char* option : {"--coarse-kernel plain", "--kernel planar", "--plane-softness 0.5",
-                             "--precision single", "--precision float"}) {  // float: not on cpu
+                             "--plane-normal-radius -0.1", "--precision single",
+                             "--precision float"}) {  // float: not on cpu
     r = run(base + option);
     EXPECT_NE(r.code, 0) << option;
     EXPECT_LT(r.code, 128) << "crashed: " << r.output;

@@ -349,6 +349,50 @@ TEST(Cost, PlaneKernelMatchesBruteForce) {
   }
 }
 
+// CostOptions::plane_normal_radius: the plane kernel's normals come from the neighbours within
+// it, not within the kernel's radius. CostFunction on the device against the cloud projected
+// here, its normals found at that radius and the CPU backend's sum over a FLANN pair list.
+TEST(Cost, PlaneNormalsComeFromTheirOwnRadius) {
+  const Scene scene = corridor_scene(60, 300);
+  CostOptions options;
+  options.kind = CostKind::kPointMean;
+  options.taper = true;
+  options.radius = 0.15;
+  options.plane_kernel = true;
+  options.plane_flatness = 1;
+  options.plane_normal_radius = 0.3;
+  const Calibration c{0.1, 0.05, -0.1, 0.02, 0.03, -0.1, 1.0, 0.0};
+  CostFunction wide(scene.log, scene.trajectory, options, make_opencl_backend());
+  const double got = wide.evaluate(c).cost;
+
+  WorldCloud cloud;
+  project(scene.log, scene.trajectory, c, Matrix6d::Zero(), &cloud);
+  const std::vector<SurfaceNormal> normals = plane_normals(cloud.p_G, 0.3, plane_options(options));
+  std::size_t with_normal = 0;
+  for (std::size_t i = 0; i < cloud.size(); ++i) {
+    cloud.cov[i] = plane_metric(normals[i]);
+    with_normal += normals[i].weight > 0;
+  }
+  EXPECT_GT(with_normal, cloud.size() / 2);
+  cloud.zero_covariance = false;
+  PairList pairs;
+  radius_pairs(cloud.p_G, 0.15, &pairs);
+  KernelParams params;
+  params.radius = 0.15;
+  params.sigma = options.sigma;
+  params.min_scan_gap = options.min_scan_gap;
+  params.taper = params.per_point = params.metric = true;
+  params.partner_floor = options.partner_floor;
+  const KernelSums want = make_cpu_backend()->sum(cloud, pairs, params);
+  EXPECT_NEAR(got, -want.pair_sum / want.weight_sum, 1e-9 * std::abs(got));
+
+  options.plane_normal_radius = 0;  // the kernel's radius: other normals, another cost
+  CostFunction narrow(scene.log, scene.trajectory, options, make_opencl_backend());
+  EXPECT_GT(std::abs(narrow.evaluate(c).cost - got), 1e-5 * std::abs(got));
+  options.plane_normal_radius = -0.1;
+  EXPECT_THROW(CostFunction(scene.log, scene.trajectory, options, make_opencl_backend()), Error);
+}
+
 TEST_P(Backends, SinglePointKnownAnswer) {
   WorldCloud cloud;
   cloud.p_G = {{1, 2, 3}};

@@ -199,6 +199,11 @@ struct CostFlags {
                     "Research: --plane-smear only where the normal is within this many degrees "
                     "of vertical (floors and ceilings)")
         ->capture_default_str();
+    cmd->add_option("--plane-normal-radius", options.plane_normal_radius,
+                    "Research: find the plane kernel's normals from the neighbours within this "
+                    "radius, m (0: the kernel's radius)")
+        ->check(CLI::NonNegativeNumber)
+        ->capture_default_str();
     cmd->add_option("--range-sigma", options.range_sigma,
                     "Lidar range noise std deviation, m, added to each point's covariance along "
                     "its beam")
@@ -587,6 +592,7 @@ void add_calibrate_command(CLI::App& app) {
                       {"kernel", cost_options.plane_kernel ? "plane" : "isotropic"},
                       {"coarse_kernel", cost_options.plane_kernel ? a->coarse_kernel : "isotropic"},
                       {"plane_flatness", cost_options.plane_flatness},
+                      {"plane_normal_radius", cost_options.plane_normal_radius},
                       {"min_scan_gap", cost_options.min_scan_gap},
                       {"pose_sigma_pos", cost_options.pose_sigma_pos},
                       {"pose_sigma_rot_deg", flags->pose_sigma_rot_deg},

@@ -74,6 +74,8 @@ struct CostOptions {
   // Research: the flatness test as a ramp over [flatness / softness, flatness * softness],
   // the plane's metric blended into the isotropic one (PlaneOptions::softness; 1: a step).
   double plane_softness = 1;
+  // Research: the normals from neighbours within this radius (m; 0: the kernel's radius).
+  double plane_normal_radius = 0;
   // Research: smear only points whose normal is within this angle of the world's vertical (rad;
   // floors and ceilings), pi / 2: any.
   double plane_max_tilt = kPi / 2;
