@@ -134,6 +134,10 @@ int run_study(int argc, char** argv) {
                  "Research: the plane kernel's normals from neighbours within this radius, m "
                  "(0: the kernel's radius)")
       ->capture_default_str();
+  app.add_option("--plane-flatness-radius", cost_flags.plane_flatness_radius,
+                 "Research: the flatness test from neighbours within this radius, m, the normal "
+                 "still from --plane-normal-radius (0: the same radius)")
+      ->capture_default_str();
   app.add_option("--plane-max-tilt-deg", plane_max_tilt_deg,
                  "Research: smear only points whose normal is within this angle of vertical")
       ->capture_default_str();
@@ -457,6 +461,9 @@ int run_study(int argc, char** argv) {
                        ", softness " + format_g(resolved.plane_softness)) +
                 unless(resolved.plane_normal_radius == 0,
                        ", normals within " + format_g(resolved.plane_normal_radius) + " m") +
+                unless(resolved.plane_flatness_radius == 0,
+                       ", the flatness test within " + format_g(resolved.plane_flatness_radius) +
+                           " m") +
                 (planes_coarse ? ", every stage" : ", the last stage") + ")";
   std::snprintf(
       buf, sizeof buf,

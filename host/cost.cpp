@@ -75,6 +75,9 @@ bool CostOptions::IsValid(std::string* why) const {
   if (!(plane_normal_radius >= 0) || !std::isfinite(plane_normal_radius)) {
     return bad("plane_normal_radius must not be negative");
   }
+  if (!(plane_flatness_radius >= 0) || !std::isfinite(plane_flatness_radius)) {
+    return bad("plane_flatness_radius must not be negative");
+  }
   if (!(plane_flatness > 0) || !std::isfinite(plane_flatness)) {
     return bad("plane_flatness must be > 0");
   }
@@ -183,9 +186,25 @@ SymMat3 plane_metric(const SurfaceNormal& surface) {
 }
 
 void CostFunction::estimate_planes() {
-  const std::vector<SurfaceNormal> surfaces = plane_normals(
-      cloud_.p_G, options_.plane_normal_radius > 0 ? options_.plane_normal_radius : radius_,
-      plane_options(options_));
+  const double normal_radius =
+      options_.plane_normal_radius > 0 ? options_.plane_normal_radius : radius_;
+  const double flatness_radius =
+      options_.plane_flatness_radius > 0 ? options_.plane_flatness_radius : normal_radius;
+  std::vector<SurfaceNormal> surfaces =
+      plane_normals(cloud_.p_G, flatness_radius, plane_options(options_));
+  if (flatness_radius != normal_radius) {  // the test's weight, the direction of another radius
+    PlaneOptions any = plane_options(options_);
+    any.flatness = 1;
+    const std::vector<SurfaceNormal> directions = plane_normals(cloud_.p_G, normal_radius, any);
+    for (std::size_t i = 0; i < surfaces.size(); ++i) {
+      if (surfaces[i].weight == 0) continue;
+      if (directions[i].weight > 0) {
+        surfaces[i].normal = directions[i].normal;
+      } else {
+        surfaces[i] = {};
+      }
+    }
+  }
   const double s2 = options_.plane_smear * options_.plane_smear;
   const Eigen::Matrix3d I = Eigen::Matrix3d::Identity();
   plane_cov_.resize(surfaces.size());

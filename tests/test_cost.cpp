@@ -349,9 +349,10 @@ TEST(Cost, PlaneKernelMatchesBruteForce) {
   }
 }
 
-// CostOptions::plane_normal_radius: the plane kernel's normals come from the neighbours within
-// it, not within the kernel's radius. CostFunction on the device against the cloud projected
-// here, its normals found at that radius and the CPU backend's sum over a FLANN pair list.
+// CostOptions::plane_normal_radius and plane_flatness_radius: the plane kernel's normals come
+// from the neighbours within the one, and which returns have one from the flatness test within
+// the other. CostFunction on the device against the cloud projected here, its normals found at
+// those radii and the CPU backend's sum over a FLANN pair list.
 TEST(Cost, PlaneNormalsComeFromTheirOwnRadius) {
   const Scene scene = corridor_scene(60, 300);
   CostOptions options;
@@ -359,21 +360,10 @@ TEST(Cost, PlaneNormalsComeFromTheirOwnRadius) {
   options.taper = true;
   options.radius = 0.15;
   options.plane_kernel = true;
-  options.plane_flatness = 1;
-  options.plane_normal_radius = 0.3;
+  options.plane_flatness = 0.3;
   const Calibration c{0.1, 0.05, -0.1, 0.02, 0.03, -0.1, 1.0, 0.0};
-  CostFunction wide(scene.log, scene.trajectory, options, make_opencl_backend());
-  const double got = wide.evaluate(c).cost;
-
   WorldCloud cloud;
   project(scene.log, scene.trajectory, c, Matrix6d::Zero(), &cloud);
-  const std::vector<SurfaceNormal> normals = plane_normals(cloud.p_G, 0.3, plane_options(options));
-  std::size_t with_normal = 0;
-  for (std::size_t i = 0; i < cloud.size(); ++i) {
-    cloud.cov[i] = plane_metric(normals[i]);
-    with_normal += normals[i].weight > 0;
-  }
-  EXPECT_GT(with_normal, cloud.size() / 2);
   cloud.zero_covariance = false;
   PairList pairs;
   radius_pairs(cloud.p_G, 0.15, &pairs);
@@ -383,12 +373,38 @@ TEST(Cost, PlaneNormalsComeFromTheirOwnRadius) {
   params.min_scan_gap = options.min_scan_gap;
   params.taper = params.per_point = params.metric = true;
   params.partner_floor = options.partner_floor;
-  const KernelSums want = make_cpu_backend()->sum(cloud, pairs, params);
-  EXPECT_NEAR(got, -want.pair_sum / want.weight_sum, 1e-9 * std::abs(got));
-
-  options.plane_normal_radius = 0;  // the kernel's radius: other normals, another cost
-  CostFunction narrow(scene.log, scene.trajectory, options, make_opencl_backend());
-  EXPECT_GT(std::abs(narrow.evaluate(c).cost - got), 1e-5 * std::abs(got));
+  PlaneOptions any = plane_options(options);
+  any.flatness = 1;
+  const auto want = [&](double normal_radius, double flatness_radius) {
+    const auto test = plane_normals(cloud.p_G, flatness_radius, plane_options(options));
+    const auto direction = plane_normals(cloud.p_G, normal_radius, any);
+    std::size_t planes = 0;
+    for (std::size_t i = 0; i < cloud.size(); ++i) {
+      SurfaceNormal s;
+      if (test[i].weight > 0 && direction[i].weight > 0) s = {direction[i].normal, 1};
+      cloud.cov[i] = plane_metric(s);
+      planes += s.weight > 0;
+    }
+    EXPECT_GT(planes, cloud.size() / 4);
+    const KernelSums sums = make_cpu_backend()->sum(cloud, pairs, params);
+    return -sums.pair_sum / sums.weight_sum;
+  };
+  const auto got = [&](double normal_radius, double flatness_radius) {
+    CostOptions o = options;
+    o.plane_normal_radius = normal_radius;
+    o.plane_flatness_radius = flatness_radius;
+    return CostFunction(scene.log, scene.trajectory, o, make_opencl_backend()).evaluate(c).cost;
+  };
+  const double narrow = want(0.15, 0.15);
+  EXPECT_NEAR(got(0, 0), narrow, 1e-9 * std::abs(narrow));
+  for (const auto& [normal, flatness] : {std::pair{0.3, 0.0}, {0.0, 0.3}, {0.3, 0.2}}) {
+    SCOPED_TRACE(testing::Message() << "normals within " << normal << ", flatness " << flatness);
+    const double expected = want(normal > 0 ? normal : 0.15, flatness > 0 ? flatness
+                                                             : normal > 0 ? normal
+                                                                          : 0.15);
+    EXPECT_NEAR(got(normal, flatness), expected, 1e-9 * std::abs(expected));
+    EXPECT_GT(std::abs(expected - narrow), 1e-6 * std::abs(narrow));  // other normals
+  }
   options.plane_normal_radius = -0.1;
   EXPECT_THROW(CostFunction(scene.log, scene.trajectory, options, make_opencl_backend()), Error);
 }

@@ -204,6 +204,12 @@ struct CostFlags {
                     "radius, m (0: the kernel's radius)")
         ->check(CLI::NonNegativeNumber)
         ->capture_default_str();
+    cmd->add_option("--plane-flatness-radius", options.plane_flatness_radius,
+                    "Research: which returns count as planes (--plane-flatness) from the "
+                    "neighbours within this radius, m, the normal still from "
+                    "--plane-normal-radius (0: the same radius)")
+        ->check(CLI::NonNegativeNumber)
+        ->capture_default_str();
     cmd->add_option("--range-sigma", options.range_sigma,
                     "Lidar range noise std deviation, m, added to each point's covariance along "
                     "its beam")
@@ -593,6 +599,7 @@ void add_calibrate_command(CLI::App& app) {
                       {"coarse_kernel", cost_options.plane_kernel ? a->coarse_kernel : "isotropic"},
                       {"plane_flatness", cost_options.plane_flatness},
                       {"plane_normal_radius", cost_options.plane_normal_radius},
+                      {"plane_flatness_radius", cost_options.plane_flatness_radius},
                       {"min_scan_gap", cost_options.min_scan_gap},
                       {"pose_sigma_pos", cost_options.pose_sigma_pos},
                       {"pose_sigma_rot_deg", flags->pose_sigma_rot_deg},

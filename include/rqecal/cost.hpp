@@ -76,6 +76,9 @@ struct CostOptions {
   double plane_softness = 1;
   // Research: the normals from neighbours within this radius (m; 0: the kernel's radius).
   double plane_normal_radius = 0;
+  // Research: which returns count as planes (the flatness test) from neighbours within this
+  // radius, the normal's direction still from plane_normal_radius (m; 0: the same radius).
+  double plane_flatness_radius = 0;
   // Research: smear only points whose normal is within this angle of the world's vertical (rad;
   // floors and ceilings), pi / 2: any.
   double plane_max_tilt = kPi / 2;
