@@ -186,25 +186,11 @@ SymMat3 plane_metric(const SurfaceNormal& surface) {
 }
 
 void CostFunction::estimate_planes() {
-  const double normal_radius =
-      options_.plane_normal_radius > 0 ? options_.plane_normal_radius : radius_;
-  const double flatness_radius =
-      options_.plane_flatness_radius > 0 ? options_.plane_flatness_radius : normal_radius;
-  std::vector<SurfaceNormal> surfaces =
-      plane_normals(cloud_.p_G, flatness_radius, plane_options(options_));
-  if (flatness_radius != normal_radius) {  // the test's weight, the direction of another radius
-    PlaneOptions any = plane_options(options_);
-    any.flatness = 1;
-    const std::vector<SurfaceNormal> directions = plane_normals(cloud_.p_G, normal_radius, any);
-    for (std::size_t i = 0; i < surfaces.size(); ++i) {
-      if (surfaces[i].weight == 0) continue;
-      if (directions[i].weight > 0) {
-        surfaces[i].normal = directions[i].normal;
-      } else {
-        surfaces[i] = {};
-      }
-    }
-  }
+  PlaneOptions planes = plane_options(options_);
+  planes.test_radius = options_.plane_flatness_radius;
+  const std::vector<SurfaceNormal> surfaces = plane_normals(
+      cloud_.p_G, options_.plane_normal_radius > 0 ? options_.plane_normal_radius : radius_,
+      planes);
   const double s2 = options_.plane_smear * options_.plane_smear;
   const Eigen::Matrix3d I = Eigen::Matrix3d::Identity();
   plane_cov_.resize(surfaces.size());

@@ -75,10 +75,9 @@ struct SortedGrid {
   }
 };
 
-}  // namespace
-
-std::vector<SurfaceNormal> plane_normals(const std::vector<Eigen::Vector3d>& points, double radius,
-                                         const PlaneOptions& options) {
+// plane_normals with one radius for the test and the direction (options.test_radius unused).
+std::vector<SurfaceNormal> normals_within(const std::vector<Eigen::Vector3d>& points, double radius,
+                                          const PlaneOptions& options) {
   const std::size_t n = points.size();
   std::vector<SurfaceNormal> normals(n);
   if (n == 0 || !(radius > 0)) return normals;
@@ -158,6 +157,28 @@ std::vector<SurfaceNormal> plane_normals(const std::vector<Eigen::Vector3d>& poi
     }
   });
   return normals;
+}
+
+}  // namespace
+
+std::vector<SurfaceNormal> plane_normals(const std::vector<Eigen::Vector3d>& points, double radius,
+                                         const PlaneOptions& options) {
+  if (!(options.test_radius > 0) || options.test_radius == radius) {
+    return normals_within(points, radius, options);
+  }
+  std::vector<SurfaceNormal> surfaces = normals_within(points, options.test_radius, options);
+  PlaneOptions any = options;
+  any.flatness = 1;
+  const std::vector<SurfaceNormal> directions = normals_within(points, radius, any);
+  for (std::size_t i = 0; i < surfaces.size(); ++i) {
+    if (surfaces[i].weight == 0) continue;
+    if (directions[i].weight > 0) {
+      surfaces[i].normal = directions[i].normal;
+    } else {
+      surfaces[i] = {};
+    }
+  }
+  return surfaces;
 }
 
 }  // namespace rqecal

@@ -18,6 +18,9 @@ struct PlaneOptions {
   double softness = 1;
   // A normal only where it is within this angle of the world's vertical (rad; pi / 2: any).
   double max_tilt = kPi / 2;
+  // Research: the flatness test (and the weight) from the neighbours within this radius, the
+  // normal's direction still from those within plane_normals' radius (0: that radius).
+  double test_radius = 0;
 };
 
 // A point's surface: the unit normal of its neighbours and how much it counts as a plane, in
