@@ -63,10 +63,15 @@ target_link_libraries(rqecal
   PRIVATE OpenCL::OpenCL ${RQECAL_NLOPT} flann::flann_cpp Threads::Threads)
 target_compile_options(rqecal PRIVATE -Wall -Wextra -Wpedantic)
 
+# The cost-model flags, shared by the CLI and bench/paper_study.
+add_library(rqecal_cost_flags STATIC host/cli/cost_flags.cpp)
+target_include_directories(rqecal_cost_flags PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/host)
+target_link_libraries(rqecal_cost_flags PUBLIC rqecal CLI11::CLI11)
+target_compile_options(rqecal_cost_flags PRIVATE -Wall -Wextra)
+
 add_executable(rqecal_cli host/cli/main.cpp host/cli/commands.cpp host/cli/plot.cpp)
 set_target_properties(rqecal_cli PROPERTIES OUTPUT_NAME rqecal)
-target_include_directories(rqecal_cli PRIVATE ${CMAKE_CURRENT_SOURCE_DIR}/host)
-target_link_libraries(rqecal_cli PRIVATE rqecal CLI11::CLI11 nlohmann_json::nlohmann_json)
+target_link_libraries(rqecal_cli PRIVATE rqecal_cost_flags nlohmann_json::nlohmann_json)
 target_compile_options(rqecal_cli PRIVATE -Wall -Wextra)
 
 if(RQECAL_BUILD_TESTS)

@@ -4,7 +4,7 @@ add_executable(bench_cost bench_cost.cpp)
 target_link_libraries(bench_cost PRIVATE rqecal benchmark::benchmark)
 
 add_executable(paper_study paper_study.cpp)
-target_link_libraries(paper_study PRIVATE rqecal CLI11::CLI11)
+target_link_libraries(paper_study PRIVATE rqecal_cost_flags)
 
 # The reduced paper study: seed 1 of each environment, 10 s, 1 degree beams, default pipeline;
 # every error under a fixed bound: x,y,z mm, roll,pitch,yaw deg, scale 1e-3. The bounds are 2x

@@ -8,6 +8,7 @@
 #include <map>
 #include <sstream>
 
+#include "cli/cost_flags.hpp"
 #include "rqecal/calibrate.hpp"
 #include "rqecal/io.hpp"
 #include "rqecal/pose_correction.hpp"
@@ -49,13 +50,12 @@ std::string format_g(double v) {
 
 int run_study(int argc, char** argv) {
   CLI::App app{"The paper's simulation study (Sim(3) calibration errors per environment)"};
-  std::string envs = "room,parking,plane_city,forest,triangles", cost = "point-mean", out;
+  std::string envs = "room,parking,plane_city,forest,triangles", out;
   int seeds = 10;
   double duration = 20, beam_deg = 0.25, smooth = 0.2;
   double noise_pos = 0.05, noise_rot_deg = 1, smooth_ranges_deg = 4;
   bool fix_scale = false;
-  std::string cutoff = "taper", schedule = "auto", kernel = "auto";
-  double sigma = 0.05, radius = 0;
+  std::string schedule = "auto";
   std::string max_errors;
   std::size_t thin = 1;
   double range_noise = 0.05;
@@ -67,29 +67,21 @@ int run_study(int argc, char** argv) {
   double motion_translation = SimOptions{}.motion_translation;
   int restarts = CalibrateOptions{}.restarts, coarse_restarts = -1;
   double xtol = CalibrateOptions{}.xtol;
-  std::uint32_t min_scan_gap = CostOptions{}.min_scan_gap;
   std::size_t coarse_stride_factor = 1;
   bool planes_coarse = false;
   std::string rounds_csv, before_csv;
   int correct_poses = -1;
   PoseCorrectionOptions correction;
   std::string oracle = "none";
-  CostOptions cost_flags;          // the fields the flags below set, at the library's defaults
-  double plane_max_tilt_deg = 90;  // any normal
+  // The cost model as rqecal calibrate takes it: the same flags and defaults.
+  rqecal::cli::CostModelFlags model("point-mean", /*allow_auto_precision=*/true);
   int correction_positions = 0;
-  std::string precision = "double";
   app.add_option("--envs", envs, "Environments, comma-separated")->capture_default_str();
-  app.add_option("--precision", precision,
-                 "The device grid's pair maths (rqecal calibrate --precision): auto, double or "
-                 "float")
-      ->check(CLI::IsMember({"auto", "double", "float"}))
-      ->capture_default_str();
   app.add_option("--seeds", seeds, "Trajectories per environment (seeds 1..N)")
       ->capture_default_str();
   app.add_option("--duration", duration, "Log length, s")->capture_default_str();
   app.add_option("--beam-deg", beam_deg, "Angle between beams, degrees (paper: 0.25)")
       ->capture_default_str();
-  app.add_option("--cost", cost, "paper, mean or point-mean")->capture_default_str();
   app.add_option("--smooth-poses", smooth, "Pose smoothing window, s (0: off)")
       ->capture_default_str();
   app.add_option("--pose-noise-pos", noise_pos, "Simulated pose position noise, m")
@@ -105,45 +97,10 @@ int run_study(int argc, char** argv) {
          "--motion-translation", motion_translation,
          "Research: the simulated platform's translation amplitude per axis, m (z: a third)")
       ->capture_default_str();
-  app.add_option("--cutoff", cutoff, "hard or taper")->capture_default_str();
   app.add_option("--schedule", schedule, "auto (coarse stages first, as rqecal calibrate) or none")
-      ->capture_default_str();
-  app.add_option("--sigma", sigma, "Kernel standard deviation, m")->capture_default_str();
-  app.add_option("--partner-floor", cost_flags.partner_floor,
-                 "point-mean: each point counts W / (W + floor), W its partners' weight")
-      ->capture_default_str();
-  app.add_option("--plane-smear", cost_flags.plane_smear,
-                 "Research: the in-plane std deviation added along each point's surface in the "
-                 "last stage, m")
-      ->capture_default_str();
-  app.add_option("--kernel", kernel,
-                 "auto (plane for the point-mean cost, as rqecal calibrate), isotropic or plane")
-      ->check(CLI::IsMember({"auto", "isotropic", "plane"}))
       ->capture_default_str();
   app.add_flag("--plane-smear-coarse", planes_coarse,
                "Research: smear (or the plane kernel) in the coarse stages too");
-  app.add_option("--plane-flatness", cost_flags.plane_flatness,
-                 "Research: smear only points whose least principal variance is at most this "
-                 "fraction of the middle one")
-      ->capture_default_str();
-  app.add_option("--plane-softness", cost_flags.plane_softness,
-                 "Research: ramp the flatness test over [flatness / this, flatness x this] "
-                 "(1: a step)")
-      ->capture_default_str();
-  app.add_option("--plane-normal-radius", cost_flags.plane_normal_radius,
-                 "Research: the plane kernel's normals from neighbours within this radius, m "
-                 "(0: the kernel's radius)")
-      ->capture_default_str();
-  app.add_option("--plane-flatness-radius", cost_flags.plane_flatness_radius,
-                 "Research: the flatness test from neighbours within this radius, m, the normal "
-                 "still from --plane-normal-radius (0: the same radius)")
-      ->capture_default_str();
-  app.add_option("--plane-max-tilt-deg", plane_max_tilt_deg,
-                 "Research: smear only points whose normal is within this angle of vertical")
-      ->capture_default_str();
-  app.add_option("--radius", radius,
-                 "Neighbour radius, m (0: 3 sqrt(2) sigma, as rqecal calibrate)")
-      ->capture_default_str();
   app.add_option("--smooth-ranges-deg", smooth_ranges_deg,
                  "Range smoothing half-window, degrees (0: off; default as rqecal calibrate)")
       ->capture_default_str();
@@ -170,10 +127,6 @@ int run_study(int argc, char** argv) {
                  "Further search rounds from the best point in each stage (rqecal --restarts)")
       ->capture_default_str()
       ->check(CLI::NonNegativeNumber);
-  app.add_option("--min-scan-gap", min_scan_gap,
-                 "The mean costs count pairs of scans at least this many apart (rqecal "
-                 "--min-scan-gap)")
-      ->capture_default_str();
   app.add_option("--xtol", xtol, "The final stage's tolerance in initial steps (rqecal --xtol)")
       ->capture_default_str();
   app.add_option("--coarse-restarts", coarse_restarts,
@@ -229,7 +182,9 @@ int run_study(int argc, char** argv) {
                  "Also write each run's signed errors before the pose correction (round 0) and "
                  "after each round here, so that one run measures the rounds paired");
   app.add_option("--out", out, "Output prefix (writes <out>.csv and <out>.md)")->required();
+  model.add(&app);
   CLI11_PARSE(app, argc, argv);
+  const CostOptions cost_options = model.cost_options();
   OpenClOptions grid;
   std::array<double, 7> bounds;
   bounds.fill(INFINITY);
@@ -318,14 +273,6 @@ int run_study(int argc, char** argv) {
         }
         poses = residual.apply(poses);
       }
-      CostOptions cost_options = cost_flags;
-      cost_options.plane_max_tilt = deg2rad(plane_max_tilt_deg);
-      cost_options.sigma = sigma;
-      cost_options.radius = radius;
-      cost_options.kind = cost_kind_from_name(cost);
-      cost_options.taper = cutoff == "taper";
-      cost_options.min_scan_gap = min_scan_gap;
-      set_kernel_from_name(kernel, &cost_options);
       CalibrateOptions options;
       options.initial = log.initial;
       if (fix_scale) options.initial.scale = log.truth.scale;
@@ -333,16 +280,16 @@ int run_study(int argc, char** argv) {
       options.restarts = restarts;
       options.xtol = xtol;
       std::vector<KernelStage> stages;
-      if (schedule == "auto") stages = default_coarse_stages(sigma, radius);
+      if (schedule == "auto") {
+        stages = default_coarse_stages(cost_options.sigma, cost_options.radius);
+      }
       for (KernelStage& stage : stages) {
         if (coarse_restarts >= 0) stage.restarts = coarse_restarts;
         stage.stride *= coarse_stride_factor;
         stage.planes = planes_coarse;
       }
-      stages.push_back({sigma, radius});
-      grid.grid_float =
-          precision == "float" ||
-          (precision == "auto" && float_grid_fits(scans, poses, options, cost_options, stages));
+      stages.push_back({cost_options.sigma, cost_options.radius});
+      grid.grid_float = model.grid_float(true, scans, poses, options, cost_options, stages);
       // Per (stage, round): the stage's evaluations and best point when the round ended.
       struct RoundEnd {
         int evaluations;
@@ -434,7 +381,8 @@ int run_study(int argc, char** argv) {
   const auto unless = [](bool is_default, const std::string& text) {
     return is_default ? std::string() : text;
   };
-  const std::string radius_note = unless(radius == 0, ", radius " + format_g(radius) + " m");
+  const std::string radius_note =
+      unless(cost_options.radius == 0, ", radius " + format_g(cost_options.radius) + " m");
   const std::string noise_seed_note =
       unless(noise_seed == 0, " (noise seed " + std::to_string(noise_seed) + ")") +
       unless(highpass == 0,
@@ -446,13 +394,11 @@ int run_study(int argc, char** argv) {
   const std::string search_note =
       unless(restarts == CalibrateOptions{}.restarts, ", restarts " + std::to_string(restarts)) +
       unless(xtol == CalibrateOptions{}.xtol, ", xtol " + format_g(xtol)) +
-      unless(min_scan_gap == CostOptions{}.min_scan_gap,
-             ", scan gap " + std::to_string(min_scan_gap));
+      unless(cost_options.min_scan_gap == CostOptions{}.min_scan_gap,
+             ", scan gap " + std::to_string(cost_options.min_scan_gap));
   const std::string stride_note = unless(
       coarse_stride_factor == 1, ", coarse strides x" + std::to_string(coarse_stride_factor));
-  CostOptions resolved = cost_flags;
-  resolved.kind = cost_kind_from_name(cost);
-  set_kernel_from_name(kernel, &resolved);
+  const CostOptions& resolved = cost_options;
   const std::string kernel_note =
       !resolved.plane_kernel
           ? ""
@@ -471,12 +417,12 @@ int run_study(int argc, char** argv) {
       "cutoff, schedule %s, sigma %.3g m%s, %s, %d seeds, %.0f s logs, %.2f° beams, pose "
       "noise %.3g m / %.3g°%s, pose smoothing %.2f s, pose correction %d rounds, range smoothing "
       "%.3g°, thinning %zu%s%s, precision %s; %.0f s in all.\n",
-      cost.c_str(), resolved.plane_kernel ? "plane" : "isotropic", kernel_note.c_str(),
-      cutoff.c_str(), schedule.c_str(), sigma, radius_note.c_str(),
+      model.cost.c_str(), resolved.plane_kernel ? "plane" : "isotropic", kernel_note.c_str(),
+      resolved.taper ? "taper" : "hard", schedule.c_str(), resolved.sigma, radius_note.c_str(),
       fix_scale ? "scale held (6-DoF)" : "all seven parameters", static_cast<int>(seed_ids.size()),
       duration, beam_deg, noise_pos, noise_rot_deg, noise_seed_note.c_str(), smooth,
       correction_rounds, smooth_ranges_deg, thin, stride_note.c_str(), search_note.c_str(),
-      precision.c_str(), total_seconds);
+      model.precision.c_str(), total_seconds);
   md += buf;
   write_text_file(out + ".csv", csv);
   write_text_file(out + ".md", md);

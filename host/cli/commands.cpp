@@ -8,6 +8,7 @@
 #include <nlohmann/json.hpp>
 #include <sstream>
 
+#include "cli/cost_flags.hpp"
 #include "cli/plot.hpp"
 #include "rqecal/calibrate.hpp"
 #include "rqecal/cost.hpp"
@@ -34,17 +35,6 @@ std::vector<std::string> split_list(const std::string& text) {
     items.push_back(b == std::string::npos ? "" : item.substr(b, e - b + 1));
   }
   return items;
-}
-
-// The whole of `text` as one finite number.
-bool parse_finite(const std::string& text, double* value) {
-  std::size_t used = 0;
-  try {
-    *value = std::stod(text, &used);
-  } catch (const std::exception&) {
-    return false;
-  }
-  return used > 0 && used == text.size() && std::isfinite(*value);
 }
 
 // "x,y,z,roll,pitch,yaw[,scale]" with angles in degrees.
@@ -103,27 +93,22 @@ json calibration_json(const Calibration& c) {
           {"time_offset", c.time_offset}};
 }
 
-// Flags shared by `cost` and `calibrate`.
-struct CostFlags {
-  std::string poses, scans, backend = "opencl", device, neighbours = "grid", cost, cutoff = "auto",
-                            kernel = "auto", precision = "double";
-  CostOptions options;
-  double pose_sigma_rot_deg = 0;
-  double plane_max_tilt_deg = 90;
+// Flags shared by `cost`, `calibrate` and `sweep`: the inputs, how they are prepared, the
+// backend, and the cost model (CostModelFlags).
+struct CostFlags : CostModelFlags {
+  std::string poses, scans, backend = "opencl", device, neighbours = "grid";
   double smooth_poses = 0;
   double smooth_ranges_deg = 0;
   std::string thin = "1";
-  bool auto_precision = false;  // --precision auto is offered (calibrate)
 
   // The cost command defaults to the paper's plain sum; calibrate and sweep to the best-measured
   // pipeline (docs/cost.md): per-point mean cost, smoothed poses and ranges.
   CostFlags(std::string default_cost, double default_smooth_poses, double default_smooth_ranges,
             std::string default_thin = "1", bool allow_auto_precision = false)
-      : cost(std::move(default_cost)),
+      : CostModelFlags(std::move(default_cost), allow_auto_precision),
         smooth_poses(default_smooth_poses),
         smooth_ranges_deg(default_smooth_ranges),
-        thin(std::move(default_thin)),
-        auto_precision(allow_auto_precision) {}
+        thin(std::move(default_thin)) {}
 
   void add(CLI::App* cmd) {
     cmd->add_option("--poses", poses, "Egomotion poses, TUM text: t tx ty tz qx qy qz qw")
@@ -132,88 +117,7 @@ struct CostFlags {
                     "Lidar scans, one per line: t angle_min angle_increment range_min range_max "
                     "r_0 ... (rad, m)")
         ->required();
-    cmd->add_option("--cost", cost,
-                    "paper: the paper's sum over all pairs i <= j; mean: the mean Gaussian over "
-                    "pairs from scans --min-scan-gap or more apart (no density bias); "
-                    "point-mean: each point's mean over its partners, averaged (docs/cost.md)")
-        ->check(CLI::IsMember({"paper", "mean", "point-mean"}))
-        ->capture_default_str();
-    cmd->add_option("--min-scan-gap", options.min_scan_gap,
-                    "With the mean costs: pairs only between scans at least this many scans apart")
-        ->capture_default_str();
-    cmd->add_option("--cutoff", cutoff,
-                    "hard: pairs count fully up to the radius; taper: weighted by "
-                    "(1 - d^2/r^2)^2, so the cost has no steps as pairs cross the radius; auto: "
-                    "taper for the mean costs, hard for the paper's")
-        ->check(CLI::IsMember({"auto", "hard", "taper"}))
-        ->capture_default_str();
-    cmd->add_option("--kernel", kernel,
-                    "plane: a return whose neighbours lie on a plane (--plane-flatness) counts "
-                    "only its distance across it, the normal found at the first evaluation (in "
-                    "calibrate, of its final stage) and held; isotropic: the full distance; "
-                    "auto: plane for the point-mean cost without --pose-sigma-*, --range-sigma "
-                    "or --plane-smear, isotropic otherwise (docs/cost.md)")
-        ->check(CLI::IsMember({"auto", "isotropic", "plane"}))
-        ->capture_default_str();
-    cmd->add_option("--sigma", options.sigma, "Kernel standard deviation, m")
-        ->capture_default_str();
-    cmd->add_option("--radius", options.radius,
-                    "Neighbour radius, m (default: 3 x the largest standard deviation of a pair "
-                    "kernel, sqrt(2 sigma^2 + 2 max lambda(Sigma_i)))");
-    cmd->add_option("--pose-sigma-pos", options.pose_sigma_pos,
-                    "Pose position standard deviation, egomotion units")
-        ->capture_default_str();
-    cmd->add_option("--pose-sigma-rot-deg", pose_sigma_rot_deg,
-                    "Pose rotation standard deviation, degrees")
-        ->capture_default_str();
-    cmd->add_option("--partner-floor", options.partner_floor,
-                    "point-mean: a point with partner weight W (its taper weights' sum) counts "
-                    "W / (W + floor) and adds its Gaussians over W + floor, so points gaining or "
-                    "losing their first partner move the cost smoothly (0: each counts 1)")
-        ->check(CLI::NonNegativeNumber)
-        ->capture_default_str();
-    cmd->add_option("--plane-smear", options.plane_smear,
-                    "Research: add this in-plane std deviation (m) along each point's surface "
-                    "(calibrate: in the last stage), its normal from its partners at the first "
-                    "evaluation; it takes the room's kernel bias out and hurts Plane City "
-                    "(docs/cost.md)")
-        ->capture_default_str();
-    cmd->add_option("--plane-flatness", options.plane_flatness,
-                    "The plane kernel (or smear) only where the least principal variance of a "
-                    "return's neighbours is at most this fraction of the middle one (1: wherever "
-                    "they do not lie on a line)")
-        ->capture_default_str();
-    cmd->add_option("--plane-softness", options.plane_softness,
-                    "Research: ramp the flatness test from --plane-flatness / this to "
-                    "--plane-flatness x this, blending the plane kernel into the isotropic one "
-                    "(1: a step)")
-        ->check(CLI::Validator(
-            [](std::string& v) {
-              double x = 0;
-              return parse_finite(v, &x) && x >= 1 ? std::string()
-                                                   : "expected a number of at least 1, got " + v;
-            },
-            ""))
-        ->capture_default_str();
-    cmd->add_option("--plane-max-tilt-deg", plane_max_tilt_deg,
-                    "Research: --plane-smear only where the normal is within this many degrees "
-                    "of vertical (floors and ceilings)")
-        ->capture_default_str();
-    cmd->add_option("--plane-normal-radius", options.plane_normal_radius,
-                    "Research: find the plane kernel's normals from the neighbours within this "
-                    "radius, m (0: the kernel's radius)")
-        ->check(CLI::NonNegativeNumber)
-        ->capture_default_str();
-    cmd->add_option("--plane-flatness-radius", options.plane_flatness_radius,
-                    "Research: which returns count as planes (--plane-flatness) from the "
-                    "neighbours within this radius, m, the normal still from "
-                    "--plane-normal-radius (0: the same radius)")
-        ->check(CLI::NonNegativeNumber)
-        ->capture_default_str();
-    cmd->add_option("--range-sigma", options.range_sigma,
-                    "Lidar range noise std deviation, m, added to each point's covariance along "
-                    "its beam")
-        ->capture_default_str();
+    CostModelFlags::add(cmd);
     cmd->add_option(
            "--smooth-poses", smooth_poses,
            "Smooth the poses first: local quartic fit in a Gaussian window of this "
@@ -242,33 +146,11 @@ struct CostFlags {
     cmd->add_option("--device", device,
                     "OpenCL device: P:D indices or part of its name (default: "
                     "$RQECAL_OPENCL_DEVICE, else the first with double precision)");
-    cmd->add_option(
-           "--precision", precision,
-           "The device grid's pair arithmetic: double, or float (coordinates relative "
-           "to the grid's corner, rounded to the cloud's extent x 2^-24, so clouds up "
-           "to 1 km; the sums still exact integers; the cost within 1e-7 relative of "
-           "double's, 1.15-1.6x faster; bench/RESULTS.md)" +
-               std::string(auto_precision ? "; auto: float where the search's cloud spans at most "
-                                            "1 km, else double (over the paper study float moved "
-                                            "no mean error beyond its spread, but it sent one "
-                                            "search of nine on another simulator to another "
-                                            "basin, 1.2 deg off)"
-                                          : ""))
-        ->check(CLI::IsMember(auto_precision ? std::vector<std::string>{"auto", "double", "float"}
-                                             : std::vector<std::string>{"double", "float"}))
-        ->capture_default_str();
   }
 
   CostOptions cost_options() const {
-    CostOptions o = options;
-    o.pose_sigma_rot = deg2rad(pose_sigma_rot_deg);
-    o.plane_max_tilt = deg2rad(plane_max_tilt_deg);
+    CostOptions o = CostModelFlags::cost_options();
     o.device_grid = neighbours == "grid";
-    o.kind = cost_kind_from_name(cost);
-    o.taper = cutoff == "taper" || (cutoff == "auto" && o.kind != CostKind::kPaper);
-    set_kernel_from_name(kernel, &o);
-    std::string why;
-    if (!o.IsValid(&why)) throw Error(why);
     return o;
   }
 
@@ -531,12 +413,10 @@ void add_calibrate_command(CLI::App& app) {
     last.skin = a->skin;
     all_stages.push_back(last);
     const std::string precision_requested = flags->precision;
-    if (flags->precision == "auto") {
-      const bool grid = flags->backend == "opencl" && flags->neighbours == "grid";
-      flags->precision = grid && float_grid_fits(log, trajectory, options, cost_options, all_stages)
-                             ? "float"
-                             : "double";
-    }
+    const bool grid = flags->backend == "opencl" && flags->neighbours == "grid";
+    flags->precision =
+        flags->grid_float(grid, log, trajectory, options, cost_options, all_stages) ? "float"
+                                                                                      : "double";
     const CorrectedCalibrationReport corrected = calibrate_correcting_poses(
         log, trajectory, cost_options, all_stages, options, [&] { return flags->make(); },
         correction_rounds, white_rotation, PoseCorrectionOptions{});

@@ -1,0 +1,38 @@
+#pragma once
+// The flags that choose the cost model (CostOptions) and the device grid's arithmetic, shared by
+// the rqecal subcommands and bench/paper_study so that both take the same names, help and checks.
+#include <CLI/CLI.hpp>
+#include <string>
+#include <vector>
+
+#include "rqecal/calibrate.hpp"
+#include "rqecal/cost.hpp"
+
+namespace rqecal::cli {
+
+// The whole of `text` as one finite number.
+bool parse_finite(const std::string& text, double* value);
+
+struct CostModelFlags {
+  std::string cost, cutoff = "auto", kernel = "auto", precision = "double";
+  CostOptions options;  // the fields the flags set directly; the rest come in cost_options()
+  double pose_sigma_rot_deg = 0;
+  double plane_max_tilt_deg = 90;
+  bool auto_precision = false;  // --precision auto is offered (a search: calibrate, paper_study)
+
+  CostModelFlags(std::string default_cost, bool allow_auto_precision)
+      : cost(std::move(default_cost)), auto_precision(allow_auto_precision) {}
+
+  void add(CLI::App* cmd);
+
+  // The options the flags name, checked (throws rqecal::Error). device_grid stays at its default.
+  CostOptions cost_options() const;
+
+  // Whether the device grid runs in float: --precision float, or auto where the search's cloud
+  // fits float's range (float_grid_fits). `grid`: the device grid is the neighbour search.
+  bool grid_float(bool grid, const LidarLog& log, const Trajectory& trajectory,
+                  const CalibrateOptions& calibrate, const CostOptions& cost_options,
+                  const std::vector<KernelStage>& stages) const;
+};
+
+}  // namespace rqecal::cli
