@@ -4,6 +4,7 @@
 #include <atomic>
 #include <chrono>
 #include <cmath>
+#include <utility>
 
 #include "rqecal/error.hpp"
 #include "rqecal/planes.hpp"
@@ -46,25 +47,22 @@ bool CostOptions::IsValid(std::string* why) const {
     if (why) *why = what;
     return false;
   };
+  const auto finite_at_least = [](double v, double low) { return v >= low && std::isfinite(v); };
   if (!(sigma > 0) || !std::isfinite(sigma)) return bad("sigma must be positive");
-  if (!(radius >= 0) || !std::isfinite(radius)) return bad("radius must be positive (or 0: auto)");
+  if (!finite_at_least(radius, 0)) return bad("radius must be positive (or 0: auto)");
   if (!(radius_stddevs > 0) || !std::isfinite(radius_stddevs)) {
     return bad("radius_stddevs must be positive");
   }
-  if (!(pose_sigma_pos >= 0) || !std::isfinite(pose_sigma_pos)) {
-    return bad("pose_sigma_pos must not be negative");
-  }
-  if (!(pose_sigma_rot >= 0) || !std::isfinite(pose_sigma_rot)) {
-    return bad("pose_sigma_rot must not be negative");
-  }
-  if (!(range_sigma >= 0) || !std::isfinite(range_sigma)) {
-    return bad("range_sigma must not be negative");
-  }
-  if (!(partner_floor >= 0) || !std::isfinite(partner_floor)) {
-    return bad("partner_floor must not be negative");
-  }
-  if (!(plane_smear >= 0) || !std::isfinite(plane_smear)) {
-    return bad("plane_smear must not be negative");
+  const std::pair<const char*, double> non_negative[] = {
+      {"pose_sigma_pos", pose_sigma_pos},
+      {"pose_sigma_rot", pose_sigma_rot},
+      {"range_sigma", range_sigma},
+      {"partner_floor", partner_floor},
+      {"plane_smear", plane_smear},
+      {"plane_normal_radius", plane_normal_radius},
+      {"plane_flatness_radius", plane_flatness_radius}};
+  for (const auto& [name, value] : non_negative) {
+    if (!finite_at_least(value, 0)) return bad(std::string(name) + " must not be negative");
   }
   if (plane_kernel && plane_smear > 0) {
     return bad("plane_kernel and plane_smear exclude each other");
@@ -72,18 +70,10 @@ bool CostOptions::IsValid(std::string* why) const {
   if (plane_kernel && (pose_sigma_pos > 0 || pose_sigma_rot > 0 || range_sigma > 0)) {
     return bad("plane_kernel replaces the points' covariances: no pose or range sigma with it");
   }
-  if (!(plane_normal_radius >= 0) || !std::isfinite(plane_normal_radius)) {
-    return bad("plane_normal_radius must not be negative");
-  }
-  if (!(plane_flatness_radius >= 0) || !std::isfinite(plane_flatness_radius)) {
-    return bad("plane_flatness_radius must not be negative");
-  }
   if (!(plane_flatness > 0) || !std::isfinite(plane_flatness)) {
     return bad("plane_flatness must be > 0");
   }
-  if (!(plane_softness >= 1) || !std::isfinite(plane_softness)) {
-    return bad("plane_softness must be >= 1");
-  }
+  if (!finite_at_least(plane_softness, 1)) return bad("plane_softness must be >= 1");
   if (!(plane_max_tilt >= 0 && plane_max_tilt <= kPi / 2)) {
     return bad("plane_max_tilt must lie in [0, 90] degrees");
   }

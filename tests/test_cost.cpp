@@ -3,6 +3,7 @@
 #include <gtest/gtest.h>
 
 #include <algorithm>
+#include <cmath>
 #include <numeric>
 #include <random>
 
@@ -1092,6 +1093,36 @@ TEST(Cost, NoOverlapIsAnError) {
   }
 }
 
+
+// Each option out of its range is refused with its own name, and the defaults pass.
+TEST(Cost, OptionsOutOfRangeAreRefusedByName) {
+  std::string why;
+  EXPECT_TRUE(CostOptions().IsValid(&why)) << why;
+  const struct {
+    const char* name;
+    double CostOptions::*field;
+    double bad;
+  } cases[] = {{"sigma", &CostOptions::sigma, 0},
+               {"radius", &CostOptions::radius, -1},
+               {"radius_stddevs", &CostOptions::radius_stddevs, NAN},
+               {"pose_sigma_pos", &CostOptions::pose_sigma_pos, -1e-3},
+               {"pose_sigma_rot", &CostOptions::pose_sigma_rot, INFINITY},
+               {"range_sigma", &CostOptions::range_sigma, -1},
+               {"partner_floor", &CostOptions::partner_floor, NAN},
+               {"plane_smear", &CostOptions::plane_smear, -0.1},
+               {"plane_normal_radius", &CostOptions::plane_normal_radius, -0.1},
+               {"plane_flatness_radius", &CostOptions::plane_flatness_radius, INFINITY},
+               {"plane_flatness", &CostOptions::plane_flatness, 0},
+               {"plane_softness", &CostOptions::plane_softness, 0.5},
+               {"plane_max_tilt", &CostOptions::plane_max_tilt, 2}};
+  for (const auto& c : cases) {
+    CostOptions o;
+    o.*c.field = c.bad;
+    why.clear();
+    EXPECT_FALSE(o.IsValid(&why)) << c.name;
+    EXPECT_EQ(why.rfind(std::string(c.name) + " ", 0), 0u) << c.name << ": " << why;
+  }
+}
 // The plane smear (CostOptions::plane_smear) lies in each point's surface: on the simulated room's
 // end walls (x = +-5 m), noise-free, its covariance is s^2 along y and z and none along x.
 TEST(Cost, PlaneSmearLiesInTheSurface) {
