@@ -10,6 +10,16 @@
 #include "rqecal/planes.hpp"
 
 namespace rqecal {
+namespace {
+
+// r = radius_stddevs x the largest std deviation of a pair kernel, sqrt(2 sigma^2 + 2 lambda),
+// lambda the largest eigenvalue of a point's covariance. One formula, so that a radius derived
+// with or without the cloud has the same bits.
+double kernel_radius(double radius_stddevs, double sigma, double lambda) {
+  return radius_stddevs * std::sqrt(2 * sigma * sigma + 2 * lambda);
+}
+
+}  // namespace
 
 CostKind cost_kind_from_name(const std::string& name) {
   if (name == "paper") return CostKind::kPaper;
@@ -124,8 +134,7 @@ double CostFunction::resolve_radius(const Calibration& reference) {
   if (!Q_.isZero(0) || options_.range_sigma > 0) {
     for (const SymMat3& c : cloud_.cov) lambda = std::max(lambda, largest_eigenvalue(c));
   }
-  const double s2 = options_.sigma * options_.sigma;
-  return radius_ = options_.radius_stddevs * std::sqrt(2 * s2 + 2 * lambda);
+  return radius_ = kernel_radius(options_.radius_stddevs, options_.sigma, lambda);
 }
 
 void CostFunction::set_default_skin(const Calibration& reference) {
@@ -159,7 +168,7 @@ KernelParams CostFunction::kernel_params() const {
 }
 
 double radius_without_pose_noise(double radius, double sigma, double radius_stddevs) {
-  return radius > 0 ? radius : radius_stddevs * std::sqrt(2.0) * sigma;
+  return radius > 0 ? radius : kernel_radius(radius_stddevs, sigma, 0);
 }
 
 PlaneOptions plane_options(const CostOptions& options) {

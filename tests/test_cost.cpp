@@ -1047,6 +1047,15 @@ TEST(Radius, DerivedFromTheLargestKernelStdDeviation) {
   options.sigma = 0.04;
   CostFunction no_cov(scene.log, scene.trajectory, options, make_cpu_backend());
   EXPECT_NEAR(no_cov.resolve_radius(Calibration{}), 3 * std::sqrt(2 * 0.04 * 0.04), 1e-15);
+  // Without covariances the cloud-free rule (coarse stages, the pose correction) has the same bits.
+  for (double sigma : {0.04, 0.011785, 0.0123}) {
+    options.sigma = sigma;
+    CostFunction cost(scene.log, scene.trajectory, options, make_cpu_backend());
+    EXPECT_EQ(cost.resolve_radius(Calibration{}),
+              radius_without_pose_noise(0, sigma, options.radius_stddevs))
+        << sigma;
+  }
+  options.sigma = 0.04;
   options.pose_sigma_pos = 0.02;
   options.pose_sigma_rot = 0;
   CostFunction with_cov(scene.log, scene.trajectory, options, make_cpu_backend());
