@@ -348,12 +348,14 @@ bool float_grid_fits(const LidarLog& log, const Trajectory& trajectory,
                      const CalibrateOptions& options, const CostOptions& cost_options,
                      const std::vector<KernelStage>& stages) {
   // The grid's box is the cloud's widened by radius + skin on each side (a default skin is at
-  // most half the radius: CostFunction::set_default_skin).
+  // most the pair list's: CostFunction::set_default_skin).
+  constexpr double kLargestDefaultSkin =
+      std::max(CostFunction::kListSkinPerRadius, CostFunction::kGridSkinPerRadius);
   double margin = 0;
   for (const KernelStage& stage : stages) {
     const double r =
         radius_without_pose_noise(stage.radius, stage.sigma, cost_options.radius_stddevs);
-    margin = std::max(margin, r + (stage.skin >= 0 ? stage.skin : 0.5 * r));
+    margin = std::max(margin, r + (stage.skin >= 0 ? stage.skin : kLargestDefaultSkin * r));
   }
   return world_extent_bound(log, trajectory, options) + 2 * margin <= kGridFloatMaxExtent;
 }

@@ -140,7 +140,7 @@ double CostFunction::resolve_radius(const Calibration& reference) {
 void CostFunction::set_default_skin(const Calibration& reference) {
   const double r = radius_ > 0 ? radius_ : resolve_radius(reference);
   const bool grid = options_.device_grid && backend_->has_device_grid();
-  set_skin(grid ? 0.1 * r : 0.5 * r);
+  set_skin((grid ? kGridSkinPerRadius : kListSkinPerRadius) * r);
   skin_if_sparse_ = grid;
 }
 

@@ -133,6 +133,8 @@ class CostFunction {
   // skin never changes the bits.
   void set_default_skin(const Calibration& reference);
   static constexpr double kSparsePairsPerPoint = 40;
+  static constexpr double kListSkinPerRadius = 0.5;  // the default skins, in radii
+  static constexpr double kGridSkinPerRadius = 0.1;
   std::size_t neighbour_searches() const { return neighbour_searches_; }
 
   CostEvaluation evaluate(const Calibration& calib);
