@@ -618,6 +618,28 @@ TEST(OpenCl, FloatGridMetricMatchesDouble) {
   }
 }
 
+namespace {
+
+// Two points of different scans d apart (along a unit direction), with one shared covariance or
+// none: one pair for the Gaussian tests below.
+WorldCloud two_points_apart(double d, bool with_covariance) {
+  WorldCloud two;
+  two.p_G = {{0.3, -0.2, 0.1}, {0.3 + 0.6 * d, -0.2 - 0.48 * d, 0.1 + 0.64 * d}};
+  const SymMat3 c = with_covariance ? SymMat3{4e-4, 1e-4, -5e-5, 3e-4, 2e-5, 2e-4}
+                                    : SymMat3{0, 0, 0, 0, 0, 0};
+  two.cov = {c, c};
+  two.scan = {0, 1};
+  return two;
+}
+
+// The exact sums round each pair's Gaussian to a multiple of 2^-40 of the peak N(0; s2 I):
+// half of that step.
+double exact_sum_half_step(double s2) {
+  return std::ldexp(0.5, -40) / std::sqrt(std::pow(2 * M_PI, 3) * s2 * s2 * s2);
+}
+
+}  // namespace
+
 // The float exp and Gaussian, one pair at a time, from d = 0 to 3 sqrt(2) sigma (where the default
 // radius ends), against std::exp: a few float roundings, 1e-6 relative, plus the sums' half-step.
 TEST(OpenCl, FloatPairGaussianMatchesStdExp) {
@@ -625,17 +647,12 @@ TEST(OpenCl, FloatPairGaussianMatchesStdExp) {
   single.grid_float = true;
   auto backend = make_opencl_backend(single);
   const double sigma = 0.04, r = 3 * std::sqrt(2.0) * sigma, s2 = 2 * sigma * sigma;
-  const double half_step = std::ldexp(0.5, -40) / std::sqrt(std::pow(2 * M_PI, 3) * s2 * s2 * s2);
+  const double half_step = exact_sum_half_step(s2);
   for (const bool with_covariance : {false, true}) {
     double worst = 0;
     for (int k = 0; k <= 200; ++k) {
       const double d = r * k / 200.0;
-      WorldCloud two;
-      two.p_G = {{0.3, -0.2, 0.1}, {0.3 + 0.6 * d, -0.2 - 0.48 * d, 0.1 + 0.64 * d}};
-      const SymMat3 c = with_covariance ? SymMat3{4e-4, 1e-4, -5e-5, 3e-4, 2e-5, 2e-4}
-                                        : SymMat3{0, 0, 0, 0, 0, 0};
-      two.cov = {c, c};
-      two.scan = {0, 1};
+      const WorldCloud two = two_points_apart(d, with_covariance);
       const double want = brute_force(two, r, sigma).pair_sum;
       const KernelSums got = backend->grid_sum(two, {r, sigma});
       ASSERT_EQ(got.pairs, k < 200 ? 1u : got.pairs) << "d = " << d;
@@ -726,17 +743,12 @@ TEST(OpenCl, FloatGridCostIsCloseToDouble) {
 TEST(OpenCl, EveryPairGaussianMatchesStdExpAcrossTheRadius) {
   auto backend = make_opencl_backend();
   const double sigma = 0.04, r = 25 * sigma, s2 = 2 * sigma * sigma;
-  const double half_step = std::ldexp(0.5, -40) / std::sqrt(std::pow(2 * M_PI, 3) * s2 * s2 * s2);
+  const double half_step = exact_sum_half_step(s2);
   for (const bool with_covariance : {false, true}) {
     double worst = 0;
     for (int k = 0; k <= 200; ++k) {
       const double d = r * k / 200.0;
-      WorldCloud two;
-      two.p_G = {{0.3, -0.2, 0.1}, {0.3 + 0.6 * d, -0.2 - 0.48 * d, 0.1 + 0.64 * d}};
-      const SymMat3 c = with_covariance ? SymMat3{4e-4, 1e-4, -5e-5, 3e-4, 2e-5, 2e-4}
-                                        : SymMat3{0, 0, 0, 0, 0, 0};
-      two.cov = {c, c};
-      two.scan = {0, 1};
+      const WorldCloud two = two_points_apart(d, with_covariance);
       const double want = brute_force(two, r, sigma).pair_sum;
       PairList pair;
       radius_pairs(two.p_G, r, &pair);
