@@ -184,7 +184,7 @@ int run_study(int argc, char** argv) {
   app.add_option("--out", out, "Output prefix (writes <out>.csv and <out>.md)")->required();
   model.add(&app);
   CLI11_PARSE(app, argc, argv);
-  const CostOptions cost_options = model.cost_options();
+  const CostOptions study_options = model.cost_options();  // checked before the first run
   OpenClOptions grid;
   std::array<double, 7> bounds;
   bounds.fill(INFINITY);
@@ -273,6 +273,9 @@ int run_study(int argc, char** argv) {
         }
         poses = residual.apply(poses);
       }
+      const double white_rotation =
+          smooth > 0 ? white_rotation_noise(log.trajectory(), poses) : 0.0;
+      const CostOptions cost_options = model.cost_options(white_rotation);
       CalibrateOptions options;
       options.initial = log.initial;
       if (fix_scale) options.initial.scale = log.truth.scale;
@@ -306,8 +309,6 @@ int run_study(int argc, char** argv) {
       }
       CalibrationReport r;
       try {
-        const double white_rotation =
-            smooth > 0 ? white_rotation_noise(log.trajectory(), poses) : 0.0;
         PoseCorrectionOptions run_correction = correction;
         if (correction_positions > 0 && smooth > 0) {
           run_correction.position_noise = white_position_noise(log.trajectory(), poses);
@@ -382,7 +383,7 @@ int run_study(int argc, char** argv) {
     return is_default ? std::string() : text;
   };
   const std::string radius_note =
-      unless(cost_options.radius == 0, ", radius " + format_g(cost_options.radius) + " m");
+      unless(study_options.radius == 0, ", radius " + format_g(study_options.radius) + " m");
   const std::string noise_seed_note =
       unless(noise_seed == 0, " (noise seed " + std::to_string(noise_seed) + ")") +
       unless(highpass == 0,
@@ -394,19 +395,24 @@ int run_study(int argc, char** argv) {
   const std::string search_note =
       unless(restarts == CalibrateOptions{}.restarts, ", restarts " + std::to_string(restarts)) +
       unless(xtol == CalibrateOptions{}.xtol, ", xtol " + format_g(xtol)) +
-      unless(cost_options.min_scan_gap == CostOptions{}.min_scan_gap,
-             ", scan gap " + std::to_string(cost_options.min_scan_gap));
+      unless(study_options.min_scan_gap == CostOptions{}.min_scan_gap,
+             ", scan gap " + std::to_string(study_options.min_scan_gap));
   const std::string stride_note = unless(
       coarse_stride_factor == 1, ", coarse strides x" + std::to_string(coarse_stride_factor));
-  const CostOptions& resolved = cost_options;
+  const CostOptions& resolved = study_options;
   const std::string kernel_note =
       !resolved.plane_kernel
           ? ""
           : " (flatness " + format_g(resolved.plane_flatness) +
                 unless(resolved.plane_softness == 1,
                        ", softness " + format_g(resolved.plane_softness)) +
-                unless(resolved.plane_normal_radius == 0,
-                       ", normals within " + format_g(resolved.plane_normal_radius) + " m") +
+                (model.plane_normal_radius == "auto"
+                     ? ", normals within 2r under " +
+                           format_g(rad2deg(kWideNormalsBelowRotationNoise)) +
+                           "° of white rotation noise"
+                     : unless(
+                           resolved.plane_normal_radius == 0,
+                           ", normals within " + format_g(resolved.plane_normal_radius) + " m")) +
                 unless(resolved.plane_flatness_radius == 0,
                        ", the flatness test within " + format_g(resolved.plane_flatness_radius) +
                            " m") +

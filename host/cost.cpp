@@ -171,6 +171,11 @@ double radius_without_pose_noise(double radius, double sigma, double radius_stdd
   return radius > 0 ? radius : kernel_radius(radius_stddevs, sigma, 0);
 }
 
+double plane_normal_radius_for(const CostOptions& options, double white_rotation) {
+  if (!(white_rotation < kWideNormalsBelowRotationNoise)) return 0;
+  return 2 * radius_without_pose_noise(options.radius, options.sigma, options.radius_stddevs);
+}
+
 PlaneOptions plane_options(const CostOptions& options) {
   PlaneOptions planes;
   planes.flatness = options.plane_flatness;

@@ -232,8 +232,8 @@ TEST(Cli, UnknownOptionsAndNamesAreRejected) {
         << rounds << ": " << r.output;
   }
   for (const char* option : {"--coarse-kernel plain", "--kernel planar", "--plane-softness 0.5",
-                             "--plane-normal-radius -0.1", "--precision single",
-                             "--precision float"}) {  // float: not on cpu
+                             "--plane-normal-radius -0.1", "--plane-normal-radius wide",
+                             "--precision single", "--precision float"}) {  // float: not on cpu
     r = run(base + option);
     EXPECT_NE(r.code, 0) << option;
     EXPECT_LT(r.code, 128) << "crashed: " << r.output;
@@ -265,6 +265,42 @@ TEST(Cli, AutoPrecisionTakesFloatWhereTheCloudFits) {
     const nlohmann::json j = nlohmann::json::parse(f);
     EXPECT_EQ(j["precision_requested"], "auto");
     EXPECT_EQ(j["precision"], std::string(backend) == "cpu" ? "double" : "float") << backend;
+  }
+}
+
+// --plane-normal-radius auto (the default): twice the final radius where the white rotation
+// noise that smoothing takes away is under the threshold (the example's 0.1 deg, or poses not
+// smoothed), the kernel's own radius under the paper's 1 deg; a number is taken as it is.
+TEST(Cli, AutoNormalRadiusFollowsTheWhiteRotationNoise) {
+  const std::string noisy = ::testing::TempDir() + "/rqecal_cli_noisy";
+  CliRun r =
+      run("simulate --env room --seed 3 --duration 2 --beam-deg 2 --pose-noise-rot-deg 1 "
+          "--out " +
+          noisy);
+  ASSERT_EQ(r.code, 0) << r.output;
+  const std::string ex = std::string(RQECAL_EXAMPLES) + "/room";
+  const std::string out = ::testing::TempDir() + "/rqecal_cli_normals.json";
+  const struct {
+    std::string log, flags;
+    double radii;  // the normals' radius in final radii
+    double white_deg_low, white_deg_high;
+  } cases[] = {{ex, "", 2, 0.05, 0.2},
+               {ex, " --smooth-poses 0", 2, 0, 0},
+               {ex, " --plane-normal-radius 0.3", 0.3 / (3 * std::sqrt(2.0) * 0.05), 0.05, 0.2},
+               {noisy, "", 1, 0.8, 1.2}};
+  for (const auto& c : cases) {
+    SCOPED_TRACE(c.log + c.flags);
+    r = run("calibrate --quiet --poses " + c.log + "/poses.txt --scans " + c.log +
+            "/scans.txt --init 0.12,-0.03,0.22,3,-2,6 --schedule none --correct-poses 0 "
+            "--max-evals 3 --out " +
+            out + c.flags);
+    ASSERT_EQ(r.code, 0) << r.output;
+    std::ifstream f(out);
+    const nlohmann::json j = nlohmann::json::parse(f);
+    EXPECT_NEAR(j["plane_normal_radius"].get<double>(), c.radii * j["radius"].get<double>(), 1e-12);
+    const double white = j["pose_correction"]["white_rotation_noise_deg"].get<double>();
+    EXPECT_GE(white, c.white_deg_low);
+    EXPECT_LE(white, c.white_deg_high);
   }
 }
 

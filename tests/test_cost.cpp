@@ -1114,6 +1114,19 @@ TEST(Cost, NoOverlapIsAnError) {
   }
 }
 
+// calibrate's --plane-normal-radius auto: twice the kernel's radius (derived or set) for poses
+// whose white rotation noise is under the threshold, unsmoothed poses (0) included; else the
+// kernel's own (0).
+TEST(Cost, PlaneNormalRadiusFollowsThePoseNoise) {
+  CostOptions options;
+  const double r = radius_without_pose_noise(0, options.sigma, options.radius_stddevs);
+  EXPECT_EQ(plane_normal_radius_for(options, 0), 2 * r);
+  EXPECT_EQ(plane_normal_radius_for(options, deg2rad(0.5)), 2 * r);
+  EXPECT_EQ(plane_normal_radius_for(options, kWideNormalsBelowRotationNoise), 0);
+  EXPECT_EQ(plane_normal_radius_for(options, deg2rad(1)), 0);
+  options.radius = 0.3;
+  EXPECT_EQ(plane_normal_radius_for(options, 0), 0.6);
+}
 
 // Each option out of its range is refused with its own name, and the defaults pass.
 TEST(Cost, OptionsOutOfRangeAreRefusedByName) {

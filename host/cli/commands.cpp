@@ -148,8 +148,8 @@ struct CostFlags : CostModelFlags {
                     "$RQECAL_OPENCL_DEVICE, else the first with double precision)");
   }
 
-  CostOptions cost_options() const {
-    CostOptions o = CostModelFlags::cost_options();
+  CostOptions cost_options(double white_rotation = 0) const {
+    CostOptions o = CostModelFlags::cost_options(white_rotation);
     o.device_grid = neighbours == "grid";
     return o;
   }
@@ -232,8 +232,10 @@ void add_cost_command(CLI::App& app) {
     Calibration c = parse_calibration("--calib", *calib, false);
     c.time_offset = *time_offset;
     if (!std::isfinite(c.time_offset)) throw Error("--time-offset must be finite");
-    const CostOptions options = flags->cost_options();
-    const Trajectory trajectory = flags->load_poses();
+    flags->cost_options();  // the flags checked before the files are read
+    double white_rotation = 0;
+    const Trajectory trajectory = flags->load_poses(&white_rotation);
+    const CostOptions options = flags->cost_options(white_rotation);
     const LidarLog log = flags->load_lidar();
     CostFunction cost(log, trajectory, options, flags->make());
     cost.resolve_radius(c);
@@ -385,7 +387,7 @@ void add_calibrate_command(CLI::App& app) {
       for (const std::string& item : split_list(a->schedule)) stages.push_back(parse_stage(item));
     }
     for (KernelStage& stage : stages) stage.planes = a->coarse_kernel == "plane";
-    const CostOptions cost_options = flags->cost_options();
+    flags->cost_options();  // the flags checked before the files are read
     int correction_rounds = flags->smooth_poses > 0 ? kDefaultPoseCorrectionRounds : 0;
     if (a->correct_poses != "auto") {
       double k = 0;
@@ -397,6 +399,7 @@ void add_calibrate_command(CLI::App& app) {
     }
     double white_rotation = 0;
     const Trajectory trajectory = flags->load_poses(&white_rotation);
+    const CostOptions cost_options = flags->cost_options(white_rotation);
     std::size_t thin_used = 1;
     const LidarLog log = flags->load_lidar(&thin_used);
     if (!a->quiet) {
@@ -450,45 +453,48 @@ void add_calibrate_command(CLI::App& app) {
     json matrix = json::array();
     for (int i = 0; i < 4; ++i) matrix.push_back({T(i, 0), T(i, 1), T(i, 2), T(i, 3)});
     const Eigen::Quaterniond q(r.result.R_C_L());
-    const json out = {{"calibration", calibration_json(r.result)},
-                      {"T_C_L", matrix},
-                      {"quaternion_xyzw", {q.x(), q.y(), q.z(), q.w()}},
-                      {"initial", calibration_json(r.initial)},
-                      {"initial_cost", r.initial_cost},
-                      {"final_cost", r.final_cost},
-                      {"evaluations", r.evaluations},
-                      {"rounds", r.rounds},
-                      {"seconds", r.seconds},
-                      {"seconds_in_cost", r.seconds_in_cost},
-                      {"termination", r.termination},
-                      {"converged", r.converged},
-                      {"fixed", fixed},
-                      {"backend", backend->name()},
-                      {"device", backend->device()},
-                      {"precision", flags->precision},
-                      {"precision_requested", precision_requested},
-                      {"points", r.final_evaluation.points},
-                      {"pairs", r.final_evaluation.pairs},
-                      {"scans_used", r.final_evaluation.scans_used},
-                      {"scans_dropped", r.final_evaluation.scans_dropped},
-                      {"radius", radius},
-                      {"sigma", cost_options.sigma},
-                      {"cost_kind", cost_kind_name(cost_options.kind)},
-                      {"cutoff", cost_options.taper ? "taper" : "hard"},
-                      {"kernel", cost_options.plane_kernel ? "plane" : "isotropic"},
-                      {"coarse_kernel", cost_options.plane_kernel ? a->coarse_kernel : "isotropic"},
-                      {"plane_flatness", cost_options.plane_flatness},
-                      {"plane_normal_radius", cost_options.plane_normal_radius},
-                      {"plane_flatness_radius", cost_options.plane_flatness_radius},
-                      {"min_scan_gap", cost_options.min_scan_gap},
-                      {"pose_sigma_pos", cost_options.pose_sigma_pos},
-                      {"pose_sigma_rot_deg", flags->pose_sigma_rot_deg},
-                      {"smooth_poses", flags->smooth_poses},
-                      {"smooth_ranges_deg", flags->smooth_ranges_deg},
-                      {"thin", thin_used},
-                      {"schedule", schedule},
-                      {"pose_correction", correction},
-                      {"neighbour_searches", r.neighbour_searches}};
+    const json out = {
+        {"calibration", calibration_json(r.result)},
+        {"T_C_L", matrix},
+        {"quaternion_xyzw", {q.x(), q.y(), q.z(), q.w()}},
+        {"initial", calibration_json(r.initial)},
+        {"initial_cost", r.initial_cost},
+        {"final_cost", r.final_cost},
+        {"evaluations", r.evaluations},
+        {"rounds", r.rounds},
+        {"seconds", r.seconds},
+        {"seconds_in_cost", r.seconds_in_cost},
+        {"termination", r.termination},
+        {"converged", r.converged},
+        {"fixed", fixed},
+        {"backend", backend->name()},
+        {"device", backend->device()},
+        {"precision", flags->precision},
+        {"precision_requested", precision_requested},
+        {"points", r.final_evaluation.points},
+        {"pairs", r.final_evaluation.pairs},
+        {"scans_used", r.final_evaluation.scans_used},
+        {"scans_dropped", r.final_evaluation.scans_dropped},
+        {"radius", radius},
+        {"sigma", cost_options.sigma},
+        {"cost_kind", cost_kind_name(cost_options.kind)},
+        {"cutoff", cost_options.taper ? "taper" : "hard"},
+        {"kernel", cost_options.plane_kernel ? "plane" : "isotropic"},
+        {"coarse_kernel", cost_options.plane_kernel ? a->coarse_kernel : "isotropic"},
+        {"plane_flatness", cost_options.plane_flatness},
+        {"plane_normal_radius",
+         cost_options.plane_normal_radius > 0 ? cost_options.plane_normal_radius : radius},
+        {"plane_normal_radius_requested", flags->plane_normal_radius},
+        {"plane_flatness_radius", cost_options.plane_flatness_radius},
+        {"min_scan_gap", cost_options.min_scan_gap},
+        {"pose_sigma_pos", cost_options.pose_sigma_pos},
+        {"pose_sigma_rot_deg", flags->pose_sigma_rot_deg},
+        {"smooth_poses", flags->smooth_poses},
+        {"smooth_ranges_deg", flags->smooth_ranges_deg},
+        {"thin", thin_used},
+        {"schedule", schedule},
+        {"pose_correction", correction},
+        {"neighbour_searches", r.neighbour_searches}};
     if (!a->out.empty()) write_text_file(a->out, out.dump(2) + "\n");
 
     const Calibration& c = r.result;
@@ -564,8 +570,10 @@ void add_sweep_command(CLI::App& app) {
     std::error_code ec;
     std::filesystem::create_directories(a->out, ec);
     if (ec) throw Error(a->out + ": cannot create the output folder: " + ec.message());
-    const CostOptions cost_options = flags->cost_options();
-    const Trajectory trajectory = flags->load_poses();
+    flags->cost_options();  // the flags checked before the files are read
+    double white_rotation = 0;
+    const Trajectory trajectory = flags->load_poses(&white_rotation);
+    const CostOptions cost_options = flags->cost_options(white_rotation);
     const LidarLog log = flags->load_lidar();
     CostFunction cost(log, trajectory, cost_options, flags->make());
     const auto samples = sweep(cost, centre, options);

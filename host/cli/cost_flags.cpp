@@ -1,6 +1,7 @@
 #include "cli/cost_flags.hpp"
 
 #include <cmath>
+#include <cstdio>
 
 #include "rqecal/error.hpp"
 
@@ -16,108 +17,131 @@ bool parse_finite(const std::string& text, double* value) {
   return used > 0 && used == text.size() && std::isfinite(*value);
 }
 
-void CostModelFlags::add(CLI::App* cmd) {
-    cmd->add_option("--cost", cost,
-                    "paper: the paper's sum over all pairs i <= j; mean: the mean Gaussian over "
-                    "pairs from scans --min-scan-gap or more apart (no density bias); "
-                    "point-mean: each point's mean over its partners, averaged (docs/cost.md)")
-        ->check(CLI::IsMember({"paper", "mean", "point-mean"}))
-        ->capture_default_str();
-    cmd->add_option("--min-scan-gap", options.min_scan_gap,
-                    "With the mean costs: pairs only between scans at least this many scans apart")
-        ->capture_default_str();
-    cmd->add_option("--cutoff", cutoff,
-                    "hard: pairs count fully up to the radius; taper: weighted by "
-                    "(1 - d^2/r^2)^2, so the cost has no steps as pairs cross the radius; auto: "
-                    "taper for the mean costs, hard for the paper's")
-        ->check(CLI::IsMember({"auto", "hard", "taper"}))
-        ->capture_default_str();
-    cmd->add_option("--kernel", kernel,
-                    "plane: a return whose neighbours lie on a plane (--plane-flatness) counts "
-                    "only its distance across it, the normal found at the first evaluation (in "
-                    "calibrate, of its final stage) and held; isotropic: the full distance; "
-                    "auto: plane for the point-mean cost without --pose-sigma-*, --range-sigma "
-                    "or --plane-smear, isotropic otherwise (docs/cost.md)")
-        ->check(CLI::IsMember({"auto", "isotropic", "plane"}))
-        ->capture_default_str();
-    cmd->add_option("--sigma", options.sigma, "Kernel standard deviation, m")
-        ->capture_default_str();
-    cmd->add_option("--radius", options.radius,
-                    "Neighbour radius, m (default: 3 x the largest standard deviation of a pair "
-                    "kernel, sqrt(2 sigma^2 + 2 max lambda(Sigma_i)))");
-    cmd->add_option("--pose-sigma-pos", options.pose_sigma_pos,
-                    "Pose position standard deviation, egomotion units")
-        ->capture_default_str();
-    cmd->add_option("--pose-sigma-rot-deg", pose_sigma_rot_deg,
-                    "Pose rotation standard deviation, degrees")
-        ->capture_default_str();
-    cmd->add_option("--partner-floor", options.partner_floor,
-                    "point-mean: a point with partner weight W (its taper weights' sum) counts "
-                    "W / (W + floor) and adds its Gaussians over W + floor, so points gaining or "
-                    "losing their first partner move the cost smoothly (0: each counts 1)")
-        ->check(CLI::NonNegativeNumber)
-        ->capture_default_str();
-    cmd->add_option("--plane-smear", options.plane_smear,
-                    "Research: add this in-plane std deviation (m) along each point's surface "
-                    "(calibrate: in the last stage), its normal from its partners at the first "
-                    "evaluation; it takes the room's kernel bias out and hurts Plane City "
-                    "(docs/cost.md)")
-        ->capture_default_str();
-    cmd->add_option("--plane-flatness", options.plane_flatness,
-                    "The plane kernel (or smear) only where the least principal variance of a "
-                    "return's neighbours is at most this fraction of the middle one (1: wherever "
-                    "they do not lie on a line)")
-        ->capture_default_str();
-    cmd->add_option("--plane-softness", options.plane_softness,
-                    "Research: ramp the flatness test from --plane-flatness / this to "
-                    "--plane-flatness x this, blending the plane kernel into the isotropic one "
-                    "(1: a step)")
-        ->check(CLI::Validator(
-            [](std::string& v) {
-              double x = 0;
-              return parse_finite(v, &x) && x >= 1 ? std::string()
-                                                   : "expected a number of at least 1, got " + v;
-            },
-            ""))
-        ->capture_default_str();
-    cmd->add_option("--plane-max-tilt-deg", plane_max_tilt_deg,
-                    "Research: --plane-smear only where the normal is within this many degrees "
-                    "of vertical (floors and ceilings)")
-        ->capture_default_str();
-    cmd->add_option("--plane-normal-radius", options.plane_normal_radius,
-                    "Research: find the plane kernel's normals from the neighbours within this "
-                    "radius, m (0: the kernel's radius)")
-        ->check(CLI::NonNegativeNumber)
-        ->capture_default_str();
-    cmd->add_option("--plane-flatness-radius", options.plane_flatness_radius,
-                    "Research: which returns count as planes (--plane-flatness) from the "
-                    "neighbours within this radius, m, the normal still from "
-                    "--plane-normal-radius (0: the same radius)")
-        ->check(CLI::NonNegativeNumber)
-        ->capture_default_str();
-    cmd->add_option("--range-sigma", options.range_sigma,
-                    "Lidar range noise std deviation, m, added to each point's covariance along "
-                    "its beam")
-        ->capture_default_str();
-    cmd->add_option(
-           "--precision", precision,
-           "The device grid's pair arithmetic: double, or float (coordinates relative "
-           "to the grid's corner, rounded to the cloud's extent x 2^-24, so clouds up "
-           "to 1 km; the sums still exact integers; the cost within 1e-7 relative of "
-           "double's, 1.15-1.6x faster; bench/RESULTS.md)" +
-               std::string(auto_precision ? "; auto: float where the search's cloud spans at most "
-                                            "1 km, else double (over the paper study float moved "
-                                            "no mean error beyond its spread, but it sent one "
-                                            "search of nine on another simulator to another "
-                                            "basin, 1.2 deg off)"
-                                          : ""))
-        ->check(CLI::IsMember(auto_precision ? std::vector<std::string>{"auto", "double", "float"}
-                                             : std::vector<std::string>{"double", "float"}))
-        ->capture_default_str();
+namespace {
+
+std::string format_g(double v) {
+  char text[32];
+  std::snprintf(text, sizeof text, "%g", v);
+  return text;
 }
 
-CostOptions CostModelFlags::cost_options() const {
+}  // namespace
+
+void CostModelFlags::add(CLI::App* cmd) {
+  cmd->add_option("--cost", cost,
+                  "paper: the paper's sum over all pairs i <= j; mean: the mean Gaussian over "
+                  "pairs from scans --min-scan-gap or more apart (no density bias); "
+                  "point-mean: each point's mean over its partners, averaged (docs/cost.md)")
+      ->check(CLI::IsMember({"paper", "mean", "point-mean"}))
+      ->capture_default_str();
+  cmd->add_option("--min-scan-gap", options.min_scan_gap,
+                  "With the mean costs: pairs only between scans at least this many scans apart")
+      ->capture_default_str();
+  cmd->add_option("--cutoff", cutoff,
+                  "hard: pairs count fully up to the radius; taper: weighted by "
+                  "(1 - d^2/r^2)^2, so the cost has no steps as pairs cross the radius; auto: "
+                  "taper for the mean costs, hard for the paper's")
+      ->check(CLI::IsMember({"auto", "hard", "taper"}))
+      ->capture_default_str();
+  cmd->add_option("--kernel", kernel,
+                  "plane: a return whose neighbours lie on a plane (--plane-flatness) counts "
+                  "only its distance across it, the normal found at the first evaluation (in "
+                  "calibrate, of its final stage) and held; isotropic: the full distance; "
+                  "auto: plane for the point-mean cost without --pose-sigma-*, --range-sigma "
+                  "or --plane-smear, isotropic otherwise (docs/cost.md)")
+      ->check(CLI::IsMember({"auto", "isotropic", "plane"}))
+      ->capture_default_str();
+  cmd->add_option("--sigma", options.sigma, "Kernel standard deviation, m")->capture_default_str();
+  cmd->add_option("--radius", options.radius,
+                  "Neighbour radius, m (default: 3 x the largest standard deviation of a pair "
+                  "kernel, sqrt(2 sigma^2 + 2 max lambda(Sigma_i)))");
+  cmd->add_option("--pose-sigma-pos", options.pose_sigma_pos,
+                  "Pose position standard deviation, egomotion units")
+      ->capture_default_str();
+  cmd->add_option("--pose-sigma-rot-deg", pose_sigma_rot_deg,
+                  "Pose rotation standard deviation, degrees")
+      ->capture_default_str();
+  cmd->add_option("--partner-floor", options.partner_floor,
+                  "point-mean: a point with partner weight W (its taper weights' sum) counts "
+                  "W / (W + floor) and adds its Gaussians over W + floor, so points gaining or "
+                  "losing their first partner move the cost smoothly (0: each counts 1)")
+      ->check(CLI::NonNegativeNumber)
+      ->capture_default_str();
+  cmd->add_option("--plane-smear", options.plane_smear,
+                  "Research: add this in-plane std deviation (m) along each point's surface "
+                  "(calibrate: in the last stage), its normal from its partners at the first "
+                  "evaluation; it takes the room's kernel bias out and hurts Plane City "
+                  "(docs/cost.md)")
+      ->capture_default_str();
+  cmd->add_option("--plane-flatness", options.plane_flatness,
+                  "The plane kernel (or smear) only where the least principal variance of a "
+                  "return's neighbours is at most this fraction of the middle one (1: wherever "
+                  "they do not lie on a line)")
+      ->capture_default_str();
+  cmd->add_option("--plane-softness", options.plane_softness,
+                  "Research: ramp the flatness test from --plane-flatness / this to "
+                  "--plane-flatness x this, blending the plane kernel into the isotropic one "
+                  "(1: a step)")
+      ->check(CLI::Validator(
+          [](std::string& v) {
+            double x = 0;
+            return parse_finite(v, &x) && x >= 1 ? std::string()
+                                                 : "expected a number of at least 1, got " + v;
+          },
+          ""))
+      ->capture_default_str();
+  cmd->add_option("--plane-max-tilt-deg", plane_max_tilt_deg,
+                  "Research: --plane-smear only where the normal is within this many degrees "
+                  "of vertical (floors and ceilings)")
+      ->capture_default_str();
+  cmd->add_option("--plane-normal-radius", plane_normal_radius,
+                  "Find the plane kernel's normals from the neighbours within this radius, m "
+                  "(0: the kernel's radius). auto: twice the kernel's radius where the white "
+                  "rotation noise that --smooth-poses takes away is under " +
+                      format_g(rad2deg(kWideNormalsBelowRotationNoise)) +
+                      " deg (or the poses are not smoothed), else the kernel's: wider normals "
+                      "keep range noise from deciding which returns are planes, and cost z "
+                      "under noisier poses (docs/cost.md)")
+      ->check(CLI::Validator(
+          [](std::string& v) {
+            double x = 0;
+            return v == "auto" || (parse_finite(v, &x) && x >= 0)
+                       ? std::string()
+                       : "expected auto or a radius of at least 0, m, got " + v;
+          },
+          ""))
+      ->capture_default_str();
+  cmd->add_option("--plane-flatness-radius", options.plane_flatness_radius,
+                  "Research: which returns count as planes (--plane-flatness) from the "
+                  "neighbours within this radius, m, the normal still from "
+                  "--plane-normal-radius (0: the same radius)")
+      ->check(CLI::NonNegativeNumber)
+      ->capture_default_str();
+  cmd->add_option("--range-sigma", options.range_sigma,
+                  "Lidar range noise std deviation, m, added to each point's covariance along "
+                  "its beam")
+      ->capture_default_str();
+  cmd->add_option(
+         "--precision", precision,
+         "The device grid's pair arithmetic: double, or float (coordinates relative "
+         "to the grid's corner, rounded to the cloud's extent x 2^-24, so clouds up "
+         "to 1 km; the sums still exact integers; the cost within 1e-7 relative of "
+         "double's, 1.15-1.6x faster; bench/RESULTS.md)" +
+             std::string(auto_precision ? "; auto: float where the search's cloud spans at most "
+                                          "1 km, else double (over the paper study float moved "
+                                          "no mean error beyond its spread, but it sent one "
+                                          "search of nine on another simulator to another "
+                                          "basin, 1.2 deg off)"
+                                        : ""))
+      ->check(CLI::IsMember(auto_precision ? std::vector<std::string>{"auto", "double", "float"}
+                                           : std::vector<std::string>{"double", "float"}))
+      ->capture_default_str();
+}
+
+CostOptions CostModelFlags::cost_options(double white_rotation) const {
   CostOptions o = options;
+  o.plane_normal_radius =
+      plane_normal_radius == "auto" ? 0 : std::stod(plane_normal_radius);  // checked by add()
   o.pose_sigma_rot = deg2rad(pose_sigma_rot_deg);
   o.plane_max_tilt = deg2rad(plane_max_tilt_deg);
   o.kind = cost_kind_from_name(cost);
@@ -125,6 +149,8 @@ CostOptions CostModelFlags::cost_options() const {
   set_kernel_from_name(kernel, &o);
   std::string why;
   if (!o.IsValid(&why)) throw Error(why);
+  if (plane_normal_radius == "auto")
+    o.plane_normal_radius = plane_normal_radius_for(o, white_rotation);
   return o;
 }
 

@@ -14,7 +14,8 @@ namespace rqecal::cli {
 bool parse_finite(const std::string& text, double* value);
 
 struct CostModelFlags {
-  std::string cost, cutoff = "auto", kernel = "auto", precision = "double";
+  std::string cost, cutoff = "auto", kernel = "auto", precision = "double",
+                    plane_normal_radius = "auto";
   CostOptions options;  // the fields the flags set directly; the rest come in cost_options()
   double pose_sigma_rot_deg = 0;
   double plane_max_tilt_deg = 90;
@@ -25,8 +26,9 @@ struct CostModelFlags {
 
   void add(CLI::App* cmd);
 
-  // The options the flags name, checked (throws rqecal::Error). device_grid stays at its default.
-  CostOptions cost_options() const;
+  // The options the flags name, checked (throws rqecal::Error), for poses with this white
+  // rotation noise (rad; --plane-normal-radius auto). device_grid stays at its default.
+  CostOptions cost_options(double white_rotation = 0) const;
 
   // Whether the device grid runs in float: --precision float, or auto where the search's cloud
   // fits float's range (float_grid_fits). `grid`: the device grid is the neighbour search.

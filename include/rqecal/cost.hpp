@@ -89,6 +89,14 @@ struct CostOptions {
 // without pose covariance: radius_stddevs * sqrt(2) * sigma.
 double radius_without_pose_noise(double radius, double sigma, double radius_stddevs);
 
+// The plane kernel's normal radius for poses whose white rotation noise (per pose and axis, rad;
+// what smoothing took away, 0 unsmoothed) is `white_rotation`: twice the kernel's radius below
+// kWideNormalsBelowRotationNoise, else 0 (the kernel's). Wider normals keep range noise from
+// deciding which returns count as planes, which floors the error where the poses are precise;
+// under noisier poses they cost z (docs/cost.md, "The normals' radius from the pose noise").
+constexpr double kWideNormalsBelowRotationNoise = deg2rad(0.75);
+double plane_normal_radius_for(const CostOptions& options, double white_rotation);
+
 // The normals' options that `options` gives (flatness, softness, tilt).
 PlaneOptions plane_options(const CostOptions& options);
 // The plane kernel's metric a n n^T + (1 - a) I of one surface as the covariance slots hold it
