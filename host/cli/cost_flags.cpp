@@ -25,6 +25,18 @@ std::string format_g(double v) {
   return text;
 }
 
+// A flag's value: a finite number of at least `low` (or "auto").
+CLI::Validator at_least(double low, const std::string& what, bool or_auto = false) {
+  return CLI::Validator(
+      [=](std::string& v) {
+        double x = 0;
+        return (or_auto && v == "auto") || (parse_finite(v, &x) && x >= low)
+                   ? std::string()
+                   : "expected " + what + " of at least " + format_g(low) + ", got " + v;
+      },
+      "");
+}
+
 }  // namespace
 
 void CostModelFlags::add(CLI::App* cmd) {
@@ -82,13 +94,7 @@ void CostModelFlags::add(CLI::App* cmd) {
                   "Research: ramp the flatness test from --plane-flatness / this to "
                   "--plane-flatness x this, blending the plane kernel into the isotropic one "
                   "(1: a step)")
-      ->check(CLI::Validator(
-          [](std::string& v) {
-            double x = 0;
-            return parse_finite(v, &x) && x >= 1 ? std::string()
-                                                 : "expected a number of at least 1, got " + v;
-          },
-          ""))
+      ->check(at_least(1, "a number"))
       ->capture_default_str();
   cmd->add_option("--plane-max-tilt-deg", plane_max_tilt_deg,
                   "Research: --plane-smear only where the normal is within this many degrees "
@@ -102,14 +108,7 @@ void CostModelFlags::add(CLI::App* cmd) {
                       " deg (or the poses are not smoothed), else the kernel's: wider normals "
                       "keep range noise from deciding which returns are planes, and cost z "
                       "under noisier poses (docs/cost.md)")
-      ->check(CLI::Validator(
-          [](std::string& v) {
-            double x = 0;
-            return v == "auto" || (parse_finite(v, &x) && x >= 0)
-                       ? std::string()
-                       : "expected auto or a radius of at least 0, m, got " + v;
-          },
-          ""))
+      ->check(at_least(0, "auto or a radius", /*or_auto=*/true))
       ->capture_default_str();
   cmd->add_option("--plane-flatness-radius", options.plane_flatness_radius,
                   "Research: which returns count as planes (--plane-flatness) from the "
