@@ -1123,6 +1123,7 @@ TEST(Cost, PlaneNormalRadiusFollowsThePoseNoise) {
   EXPECT_EQ(plane_normal_radius_for(options, 0), 2 * r);
   EXPECT_EQ(plane_normal_radius_for(options, deg2rad(0.5)), 2 * r);
   EXPECT_EQ(plane_normal_radius_for(options, kWideNormalsBelowRotationNoise), 0);
+  EXPECT_EQ(plane_normal_radius_for(options, deg2rad(0.73)), 0);  // 3/4 of the paper's noise
   EXPECT_EQ(plane_normal_radius_for(options, deg2rad(1)), 0);
   options.radius = 0.3;
   EXPECT_EQ(plane_normal_radius_for(options, 0), 0.6);

@@ -94,7 +94,7 @@ double radius_without_pose_noise(double radius, double sigma, double radius_stdd
 // kWideNormalsBelowRotationNoise, else 0 (the kernel's). Wider normals keep range noise from
 // deciding which returns count as planes, which floors the error where the poses are precise;
 // under noisier poses they cost z (docs/cost.md, "The normals' radius from the pose noise").
-constexpr double kWideNormalsBelowRotationNoise = deg2rad(0.75);
+constexpr double kWideNormalsBelowRotationNoise = deg2rad(0.6);
 double plane_normal_radius_for(const CostOptions& options, double white_rotation);
 
 // The normals' options that `options` gives (flatness, softness, tilt).
