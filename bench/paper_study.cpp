@@ -15,6 +15,7 @@
 #include "rqecal/simulate.hpp"
 
 using namespace rqecal;
+using rqecal::cli::format_g;
 
 namespace {
 
@@ -39,12 +40,6 @@ std::string error_fields(const std::array<double, 7>& e) {
   char text[160];
   std::snprintf(text, sizeof text, "%.3f,%.3f,%.3f,%.4f,%.4f,%.4f,%.4f", e[0], e[1], e[2], e[3],
                 e[4], e[5], e[6]);
-  return text;
-}
-
-std::string format_g(double v) {
-  char text[32];
-  std::snprintf(text, sizeof text, "%g", v);
   return text;
 }
 

@@ -17,13 +17,13 @@ bool parse_finite(const std::string& text, double* value) {
   return used > 0 && used == text.size() && std::isfinite(*value);
 }
 
-namespace {
-
 std::string format_g(double v) {
   char text[32];
   std::snprintf(text, sizeof text, "%g", v);
   return text;
 }
+
+namespace {
 
 // A flag's value: a finite number of at least `low` (or "auto").
 CLI::Validator at_least(double low, const std::string& what, bool or_auto = false) {

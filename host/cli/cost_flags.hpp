@@ -12,6 +12,8 @@ namespace rqecal::cli {
 
 // The whole of `text` as one finite number.
 bool parse_finite(const std::string& text, double* value);
+// `v` as printf's %g writes it, for help and notes.
+std::string format_g(double v);
 
 struct CostModelFlags {
   std::string cost, cutoff = "auto", kernel = "auto", precision = "double",
