@@ -179,16 +179,23 @@ struct CostFlags : CostModelFlags {
     return static_cast<std::size_t>(k);
   }
 
-  // The poses as the cost sees them; *white_rotation (when given) is the white rotation noise
-  // per pose and axis that smoothing took away, rad (0 without smoothing).
-  Trajectory load_poses(double* white_rotation = nullptr) const {
-    Trajectory trajectory = load_tum_poses(poses);
+  // The poses as the cost sees them (smoothed with --smooth-poses), and the cost options for
+  // them: --plane-normal-radius auto reads the white rotation noise that smoothing took away,
+  // *white_rotation when given (rad, 0 without smoothing). The flags are checked before the file
+  // is read.
+  Trajectory load_poses(CostOptions* options, double* white_rotation = nullptr) const {
+    cost_options();
     if (smooth_poses < 0) throw Error("--smooth-poses must not be negative");
-    if (white_rotation) *white_rotation = 0;
-    if (!(smooth_poses > 0)) return trajectory;
-    Trajectory smoothed = smooth_trajectory(trajectory, smooth_poses);
-    if (white_rotation) *white_rotation = white_rotation_noise(trajectory, smoothed);
-    return smoothed;
+    Trajectory trajectory = load_tum_poses(poses);
+    double white = 0;
+    if (smooth_poses > 0) {
+      Trajectory smoothed = smooth_trajectory(trajectory, smooth_poses);
+      white = white_rotation_noise(trajectory, smoothed);
+      trajectory = std::move(smoothed);
+    }
+    *options = cost_options(white);
+    if (white_rotation) *white_rotation = white;
+    return trajectory;
   }
 
   std::unique_ptr<CostBackend> make() const {
@@ -232,10 +239,8 @@ void add_cost_command(CLI::App& app) {
     Calibration c = parse_calibration("--calib", *calib, false);
     c.time_offset = *time_offset;
     if (!std::isfinite(c.time_offset)) throw Error("--time-offset must be finite");
-    flags->cost_options();  // the flags checked before the files are read
-    double white_rotation = 0;
-    const Trajectory trajectory = flags->load_poses(&white_rotation);
-    const CostOptions options = flags->cost_options(white_rotation);
+    CostOptions options;
+    const Trajectory trajectory = flags->load_poses(&options);
     const LidarLog log = flags->load_lidar();
     CostFunction cost(log, trajectory, options, flags->make());
     cost.resolve_radius(c);
@@ -387,7 +392,6 @@ void add_calibrate_command(CLI::App& app) {
       for (const std::string& item : split_list(a->schedule)) stages.push_back(parse_stage(item));
     }
     for (KernelStage& stage : stages) stage.planes = a->coarse_kernel == "plane";
-    flags->cost_options();  // the flags checked before the files are read
     int correction_rounds = flags->smooth_poses > 0 ? kDefaultPoseCorrectionRounds : 0;
     if (a->correct_poses != "auto") {
       double k = 0;
@@ -397,9 +401,9 @@ void add_calibrate_command(CLI::App& app) {
       }
       correction_rounds = static_cast<int>(k);
     }
+    CostOptions cost_options;
     double white_rotation = 0;
-    const Trajectory trajectory = flags->load_poses(&white_rotation);
-    const CostOptions cost_options = flags->cost_options(white_rotation);
+    const Trajectory trajectory = flags->load_poses(&cost_options, &white_rotation);
     std::size_t thin_used = 1;
     const LidarLog log = flags->load_lidar(&thin_used);
     if (!a->quiet) {
@@ -570,10 +574,8 @@ void add_sweep_command(CLI::App& app) {
     std::error_code ec;
     std::filesystem::create_directories(a->out, ec);
     if (ec) throw Error(a->out + ": cannot create the output folder: " + ec.message());
-    flags->cost_options();  // the flags checked before the files are read
-    double white_rotation = 0;
-    const Trajectory trajectory = flags->load_poses(&white_rotation);
-    const CostOptions cost_options = flags->cost_options(white_rotation);
+    CostOptions cost_options;
+    const Trajectory trajectory = flags->load_poses(&cost_options);
     const LidarLog log = flags->load_lidar();
     CostFunction cost(log, trajectory, cost_options, flags->make());
     const auto samples = sweep(cost, centre, options);

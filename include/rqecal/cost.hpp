@@ -74,7 +74,8 @@ struct CostOptions {
   // Research: the flatness test as a ramp over [flatness / softness, flatness * softness],
   // the plane's metric blended into the isotropic one (PlaneOptions::softness; 1: a step).
   double plane_softness = 1;
-  // Research: the normals from neighbours within this radius (m; 0: the kernel's radius).
+  // The normals from neighbours within this radius (m; 0: the kernel's radius). calibrate's
+  // auto sets it from the poses' white rotation noise (plane_normal_radius_for).
   double plane_normal_radius = 0;
   // Research: which returns count as planes (the flatness test) from neighbours within this
   // radius, the normal's direction still from plane_normal_radius (m; 0: the same radius).
