@@ -212,6 +212,9 @@ def bound(log, a):
     for k in range(6):
         idx = 6 * np.arange(n_nodes) + k
         F_nodes[np.ix_(idx, idx)] = prior[k] * H
+    if a.node_prior_rot_deg > 0:  # an independent prior per node instead (research)
+        F_nodes = np.diag(np.tile([1 / (a.node_prior_pos_mm * 1e-3 / s) ** 2] * 3 +
+                                  [1 / math.radians(a.node_prior_rot_deg) ** 2] * 3, n_nodes))
     Fxx[n_cal:, n_cal:] += F_nodes
     # Eliminate each patch (3 x 3 blocks; a tiny prior keeps a patch seen along one line finite).
     S = Fxx.copy()
@@ -226,6 +229,9 @@ def bound(log, a):
     full = np.linalg.inv(S)
     std = np.sqrt(np.diag(full)[:7]) * UNITS
     std[6] /= s  # the scale's error relative to it
+    # One parameter alone, the other six known (what a single-parameter sweep's minimum sees).
+    alone = UNITS / np.sqrt(np.diag(np.linalg.inv(full[:7, :7])))
+    alone[6] /= s
     mae = std * math.sqrt(2 / math.pi)
     # What the returns tell of the trajectory: the nodes' posterior std (rms over the nodes),
     # position mm and rotation deg about the world's x, y, z, beside their prior's.
@@ -233,7 +239,7 @@ def bound(log, a):
     prior_var = np.diag(np.linalg.inv(F_nodes)).reshape(n_nodes, 6).mean(0)
     to_units = np.array([1e3 * s] * 3 + [180 / math.pi] * 3)
     return {"env": env, "points": int(len(p_G)), "points_all": int(n_all),
-            "patches": int(n_patch), "nodes": n_nodes, "std": std, "mean_abs": mae,
+            "patches": int(n_patch), "nodes": n_nodes, "std": std, "mean_abs": mae, "std_alone": alone,
             "node_std": np.sqrt(node_var) * to_units, "node_prior_std": np.sqrt(prior_var) * to_units}
 
 
@@ -249,6 +255,12 @@ def main():
     ap.add_argument("--pose-noise-rot-deg", type=float, default=1.0)
     ap.add_argument("--range-noise", type=float, default=0.05)
     ap.add_argument("--node-spacing", type=float, default=0.125)
+    ap.add_argument("--node-prior-rot-deg", type=float, default=0,
+                    help="research: an independent prior of this std on each node's rotation "
+                         "(and --node-prior-pos-mm on its position) instead of the poses', e.g. "
+                         "what smoothing left of the noise, so that the posterior says what the "
+                         "returns add to smoothed poses")
+    ap.add_argument("--node-prior-pos-mm", type=float, default=5.5)
     ap.add_argument("--patch", type=float, default=0.5, help="largest patch edge, m")
     ap.add_argument("--patch-min-points", type=int, default=12)
     ap.add_argument("--flat-mm", type=float, default=2.0)
@@ -271,6 +283,7 @@ def one(b, a):
     if a.json:
         print(json.dumps({**b, "log": a.log, "node_spacing": a.node_spacing, "std": dict(zip(NAMES, std.tolist())),
                           "mean_abs": dict(zip(NAMES, mae.tolist())),
+                          "std_alone": dict(zip(NAMES, b["std_alone"].tolist())),
                           "node_std": b["node_std"].tolist(),
                           "node_prior_std": b["node_prior_std"].tolist()}))
         return
@@ -280,6 +293,7 @@ def one(b, a):
     print(f"{'':22s}" + "".join(f"{h:>12s}" for h in NAMES))
     print(f"{'bound, std':22s}" + "".join(f"{x:12.4g}" for x in std))
     print(f"{'bound, mean abs':22s}" + "".join(f"{x:12.4g}" for x in mae))
+    print(f"{'bound, std, alone':22s}" + "".join(f"{x:12.4g}" for x in b["std_alone"]))
     if env in PAPER:
         print(f"{'paper, mean abs':22s}" + "".join(f"{x:12.4g}" for x in PAPER[env]))
     print("trajectory nodes, rms std: position x y z mm, rotation about x y z deg")

@@ -43,6 +43,32 @@ std::string error_fields(const std::array<double, 7>& e) {
   return text;
 }
 
+// ",true x,y,z,left x,y,z" per world axis, rms over the correction's nodes: of the true slow
+// rotation residual (deg) and of what `estimate` left of it, then the same for positions (mm,
+// egomotion units; empty where the positions were not corrected).
+std::string residual_fields(const PoseCorrection& truth, const PoseCorrection& estimate) {
+  Eigen::Array3d true_rot = Eigen::Array3d::Zero(), left_rot = true_rot;
+  Eigen::Array3d true_pos = true_rot, left_pos = true_rot;
+  const std::size_t nodes = estimate.theta.size();
+  for (std::size_t n = 0; n < nodes; ++n) {
+    const double t = estimate.t0 + static_cast<double>(n) * estimate.spacing;
+    const Eigen::Vector3d theta = truth.at(t);
+    true_rot += theta.array().square();
+    left_rot += (theta - estimate.theta[n]).array().square();
+    const Eigen::Vector3d delta = truth.delta_at(t);
+    true_pos += delta.array().square();
+    if (!estimate.delta.empty()) left_pos += (delta - estimate.delta[n]).array().square();
+  }
+  const auto rms = [&](const Eigen::Array3d& a, double unit) {
+    const Eigen::Array3d v = unit * (a / static_cast<double>(nodes)).sqrt();
+    char text[96];
+    std::snprintf(text, sizeof text, ",%.4f,%.4f,%.4f", v[0], v[1], v[2]);
+    return std::string(text);
+  };
+  return rms(true_rot, rad2deg(1.0)) + rms(left_rot, rad2deg(1.0)) + rms(true_pos, 1e3) +
+         (estimate.delta.empty() ? std::string(",,,") : rms(left_pos, 1e3));
+}
+
 int run_study(int argc, char** argv) {
   CLI::App app{"The paper's simulation study (Sim(3) calibration errors per environment)"};
   std::string envs = "room,parking,plane_city,forest,triangles", out;
@@ -64,7 +90,8 @@ int run_study(int argc, char** argv) {
   double xtol = CalibrateOptions{}.xtol;
   std::size_t coarse_stride_factor = 1;
   bool planes_coarse = false;
-  std::string rounds_csv, before_csv;
+  std::string rounds_csv, before_csv, residual_csv;
+  bool correction_at_truth = false;
   int correct_poses = -1;
   PoseCorrectionOptions correction;
   std::string oracle = "none";
@@ -176,6 +203,16 @@ int run_study(int argc, char** argv) {
   app.add_option("--before-csv", before_csv,
                  "Also write each run's signed errors before the pose correction (round 0) and "
                  "after each round here, so that one run measures the rounds paired");
+  app.add_option("--residual-csv", residual_csv,
+                 "Research: also write, per run and pose-correction round, the rms over nodes of "
+                 "the true slow rotation residual about each world axis and of what the "
+                 "correction left of it (deg), and the same for positions (mm) where corrected: "
+                 "how much of the residual the lidar-based estimate recovers (bench/crb.py gives "
+                 "what the data allow)");
+  app.add_flag("--correction-at-truth", correction_at_truth,
+               "Research, with --residual-csv: also estimate the first correction with the "
+               "calibration held at the truth (round 0), to tell the cost's view of the pose "
+               "noise from the calibration error's");
   app.add_option("--out", out, "Output prefix (writes <out>.csv and <out>.md)")->required();
   model.add(&app);
   CLI11_PARSE(app, argc, argv);
@@ -226,6 +263,10 @@ int run_study(int argc, char** argv) {
   std::string rounds =
       std::string("env,seed,stage,round,evaluations,") + kErrorHeader + ",best_cost\n";
   std::string before = std::string("env,seed,round,") + kErrorHeader + "\n";
+  std::string residuals =
+      "env,seed,round,true_rot_x_deg,true_rot_y_deg,true_rot_z_deg,left_rot_x_deg,"
+      "left_rot_y_deg,left_rot_z_deg,true_pos_x_mm,true_pos_y_mm,true_pos_z_mm,left_pos_x_mm,"
+      "left_pos_y_mm,left_pos_z_mm\n";
   const int correction_rounds = correct_poses >= 0 ? correct_poses : (smooth > 0 ? kDefaultPoseCorrectionRounds : 0);
   std::stringstream list(envs);
   std::string env;
@@ -313,6 +354,31 @@ int run_study(int argc, char** argv) {
             scans, poses, cost_options, stages, options, [&] { return make_opencl_backend(grid); },
             correction_rounds, white_rotation, run_correction);
         r = corrected.calibration;
+        if (!residual_csv.empty()) {
+          SimOptions clean = sim;
+          clean.pose_noise_pos = 0;
+          clean.pose_noise_rot = 0;
+          const Trajectory truth = simulate(clean).trajectory();
+          Trajectory rounds_poses = poses;
+          int round = 0;
+          for (const PoseCorrectionReport& c : corrected.corrections) {
+            const PoseCorrection residual =
+                true_slow_residual(rounds_poses, truth, c.correction.spacing);
+            residuals += env + "," + std::to_string(seed) + "," + std::to_string(++round) +
+                         residual_fields(residual, c.correction) + "\n";
+            rounds_poses = c.correction.apply(rounds_poses);
+          }
+          if (correction_at_truth && !corrected.corrections.empty()) {  // round 0
+            PoseCorrectionOptions at_truth = run_correction;
+            at_truth.stride = corrected.corrections.front().stride;
+            const PoseCorrectionReport c = estimate_pose_correction(
+                scans, poses, log.truth, cost_options, white_rotation, at_truth);
+            residuals += env + "," + std::to_string(seed) + ",0" +
+                         residual_fields(true_slow_residual(poses, truth, c.correction.spacing),
+                                         c.correction) +
+                         "\n";
+          }
+        }
         for (const PoseCorrectionReport& c : corrected.corrections) {
           const std::array<double, 7> j = signed_errors(c.calibration, log.truth);
           std::fprintf(stderr,
@@ -429,6 +495,7 @@ int run_study(int argc, char** argv) {
   write_text_file(out + ".md", md);
   if (!rounds_csv.empty()) write_text_file(rounds_csv, rounds);
   if (!before_csv.empty()) write_text_file(before_csv, before);
+  if (!residual_csv.empty()) write_text_file(residual_csv, residuals);
   std::printf("%s", md.c_str());
   return over > 0 ? 1 : 0;
 }
