@@ -251,6 +251,9 @@ def main():
     ap.add_argument("--seeds", type=int, default=10)
     ap.add_argument("--duration", type=float, default=20)
     ap.add_argument("--out", help="with --rqecal: write <out>.csv and <out>.md")
+    ap.add_argument("--simulate-args", default="",
+                    help="with --rqecal: more flags for rqecal simulate, e.g. "
+                         "'--motion-rotation-deg 30'")
     ap.add_argument("--pose-noise-pos", type=float, default=0.05)
     ap.add_argument("--pose-noise-rot-deg", type=float, default=1.0)
     ap.add_argument("--range-noise", type=float, default=0.05)
@@ -312,7 +315,8 @@ def study(a):
                 log = f"{tmp}/{env}_{seed}"
                 subprocess.run([a.rqecal, "simulate", "--env", env, "--seed", str(seed),
                                 "--duration", str(a.duration), "--pose-noise-pos", "0",
-                                "--pose-noise-rot-deg", "0", "--range-noise", "0", "--out", log],
+                                "--pose-noise-rot-deg", "0", "--range-noise", "0", "--out", log,
+                                *a.simulate_args.split()],
                                check=True, stdout=subprocess.DEVNULL)
                 b = bound(log, a)
                 maes.append(b["mean_abs"])
@@ -336,7 +340,8 @@ def study(a):
                 f"averaged over {a.seeds} seeds) / the paper's mean absolute error. "
                 f"{a.duration:g} s logs, white pose noise {a.pose_noise_pos} m / {a.pose_noise_rot_deg} deg "
                 f"per pose, range noise {a.range_noise} m, nodes {a.node_spacing} s "
-                f"apart, patches up to {a.patch} m (bench/crb.py).\n")
+                f"apart, patches up to {a.patch} m (bench/crb.py"
+                + (f"; simulate {a.simulate_args}" if a.simulate_args else "") + ").\n")
     print(open(f"{a.out}.md").read())
 
 if __name__ == "__main__":

@@ -12,6 +12,7 @@
 #include <string>
 
 #include "rqecal/io.hpp"
+#include "rqecal/trajectory.hpp"
 
 namespace {
 
@@ -126,6 +127,33 @@ TEST(Cli, BadInputFailsWithFileLineAndNoOutput) {
         << "expected '" << c.expect << "' in: " << r.output;
     EXPECT_FALSE(exists(out)) << c.expect;
   }
+}
+
+// --motion-rotation-deg scales the platform's roll and pitch (the same trajectory shape), is
+// recorded in truth.json, and is refused beyond 45 degrees with the flag named.
+TEST(Cli, SimulateTakesTheMotionAmplitude) {
+  const auto tilt_range = [](const std::string& dir) {  // largest angle from the first pose
+    const rqecal::Trajectory t = rqecal::load_tum_poses(dir + "/poses.txt");
+    const Eigen::Quaterniond q0 = t.poses().front().q_G_C;
+    double most = 0;
+    for (const rqecal::Pose& p : t.poses()) most = std::max(most, q0.angularDistance(p.q_G_C));
+    return most;
+  };
+  const std::string base = ::testing::TempDir() + "/rqecal_cli_motion";
+  const std::string flags =
+      "simulate --env room --seed 4 --duration 4 --beam-deg 4 "
+      "--pose-noise-pos 0 --pose-noise-rot-deg 0 --out ";
+  CliRun r = run(flags + base + "15");
+  ASSERT_EQ(r.code, 0) << r.output;
+  r = run(flags + base + "30 --motion-rotation-deg 30");
+  ASSERT_EQ(r.code, 0) << r.output;
+  EXPECT_GT(tilt_range(base + "30"), 1.5 * tilt_range(base + "15"));
+  std::ifstream truth(base + "30/truth.json");
+  EXPECT_DOUBLE_EQ(nlohmann::json::parse(truth)["motion"]["rotation_deg"].get<double>(), 30);
+  r = run(flags + base + "50 --motion-rotation-deg 50");
+  EXPECT_NE(r.code, 0);
+  EXPECT_NE(r.output.find("--motion-rotation-deg"), std::string::npos) << r.output;
+  EXPECT_FALSE(exists(base + "50/poses.txt"));
 }
 
 TEST(Cli, SweepWritesCsvAndPng) {

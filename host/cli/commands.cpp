@@ -677,8 +677,19 @@ void add_simulate_command(CLI::App& app) {
       ->capture_default_str();
   cmd->add_option("--init-scale", o->init_scale, "Initial-guess scale perturbation, relative")
       ->capture_default_str();
+  auto motion_rotation_deg = std::make_shared<double>(rad2deg(SimOptions{}.motion_rotation));
+  const CLI::Option* motion_rotation_flag =
+      cmd->add_option("--motion-rotation-deg", *motion_rotation_deg,
+                      "The platform's roll and pitch amplitude, degrees (yaw: 4x)")
+          ->check(CLI::Range(0.0, 45.0))
+          ->capture_default_str();
+  cmd->add_option("--motion-translation", o->motion_translation,
+                  "The platform's translation amplitude per axis, m (z: a third)")
+      ->capture_default_str();
   cmd->callback([=] {
     SimOptions options = *o;
+    // Only when given: the default's radians are not its degrees' round trip.
+    if (motion_rotation_flag->count() > 0) options.motion_rotation = deg2rad(*motion_rotation_deg);
     if (!truth->empty()) options.truth = parse_calibration("--truth", *truth, false);
     options.truth.time_offset = *time_offset;
     options.field_of_view = deg2rad(*fov_deg);
@@ -698,6 +709,9 @@ void add_simulate_command(CLI::App& app) {
                              {"seed", options.seed},
                              {"noise_seed", options.noise_seed_used()},
                              {"duration", options.duration},
+                             {"motion",
+                              {{"rotation_deg", rad2deg(options.motion_rotation)},
+                               {"translation", options.motion_translation}}},
                              {"lidar",
                               {{"rate_hz", options.lidar_rate},
                                {"fov_deg", *fov_deg},
