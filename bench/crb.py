@@ -115,6 +115,43 @@ def planar_patches(p, size, min_points, flat_mm, levels=3):
     return patch, np.array(normals), np.array(centres)
 
 
+class Nodes:
+    """Values linear between nodes `spacing` s apart from t0."""
+
+    def __init__(self, t0, t1, spacing):
+        self.t0, self.spacing = t0, spacing
+        self.count = int(math.ceil((t1 - t0) / spacing)) + 1
+
+    def at(self, times):  # (left node, weight of the right one)
+        u = (times - self.t0) / self.spacing
+        lo = np.minimum(np.floor(u).astype(int), self.count - 2)
+        return lo, u - lo
+
+    def value(self, values, times):
+        lo, al = self.at(times)
+        return (1 - al)[:, None] * values[lo] + al[:, None] * values[lo + 1]
+
+    def normal_equations(self, times, values):
+        """H = sum h h^T and b = sum h v^T of the hat functions h at `times`."""
+        lo, al = self.at(times)
+        H = np.zeros((self.count, self.count))
+        for i, j, w in ((lo, lo, (1 - al) ** 2), (lo + 1, lo + 1, al ** 2),
+                        (lo, lo + 1, (1 - al) * al), (lo + 1, lo, (1 - al) * al)):
+            np.add.at(H, (i, j), w)
+        b = np.zeros((self.count, values.shape[1]))
+        np.add.at(b, lo, (1 - al)[:, None] * values)
+        np.add.at(b, lo + 1, al[:, None] * values)
+        return H, b
+
+
+def tangent_basis(normals):
+    """Two unit vectors across each unit normal, orthogonal to it and to each other."""
+    helper = np.where(np.abs(normals[:, 0:1]) < 0.9, [[1, 0, 0]], [[0, 1, 0]])
+    u1 = np.cross(normals, helper)
+    u1 /= np.linalg.norm(u1, axis=1, keepdims=True)
+    return u1, np.cross(normals, u1)
+
+
 def bound(log, a):
     """The bound for the log in folder `log` under the noise figures of `a`: a dict."""
     truth = json.load(open(f"{log}/truth.json"))
@@ -168,11 +205,9 @@ def bound(log, a):
                   f"(column max {np.abs(Jc[:, j]).max():.3g})")
 
     # Node columns: the correction at the scan's stamp, linear between nodes.
-    t0 = t_pose[0]
-    n_nodes = int(math.ceil((t_pose[-1] - t0) / a.node_spacing)) + 1
-    u = (stamps[scan_of] - t0) / a.node_spacing
-    lo = np.minimum(np.floor(u).astype(int), n_nodes - 2)
-    alpha = u - lo
+    nodes = Nodes(t_pose[0], t_pose[-1], a.node_spacing)
+    n_nodes = nodes.count
+    lo, alpha = nodes.at(stamps[scan_of])
     per_node = np.concatenate([s * n, np.cross(Rq, n)], axis=1)   # d r / d (dt, dtheta)
     n_cal, n_x = 7, 7 + 6 * n_nodes
     rows = np.arange(len(p_G))
@@ -185,10 +220,7 @@ def bound(log, a):
                            shape=(len(p_G), n_x))
     # Patch columns: offset and two tilts, r = n . (p - c) + a1 u1 . (p - c) + a2 u2 . (p - c) - d.
     n_patch = len(normals)
-    helper = np.where(np.abs(normals[:, 0:1]) < 0.9, [[1, 0, 0]], [[0, 1, 0]])
-    u1 = np.cross(normals, helper)
-    u1 /= np.linalg.norm(u1, axis=1, keepdims=True)
-    u2 = np.cross(normals, u1)
+    u1, u2 = tangent_basis(normals)
     rel = p_G - centres[patch]
     Jp_vals = np.stack([-np.ones(len(p_G)), (u1[patch] * rel).sum(1), (u2[patch] * rel).sum(1)], 1)
     Jp = sparse.csr_matrix((Jp_vals.ravel(), (np.repeat(rows, 3), (3 * patch[:, None] + np.arange(3)).ravel())),
@@ -199,14 +231,7 @@ def bound(log, a):
     Fpx = (Jp.T @ W @ Jx).tocsr()
     Fpp = (Jp.T @ W @ Jp).tocsr()
     # The nodes' prior: each noisy pose observes the correction at its stamp.
-    up = (t_pose - t0) / a.node_spacing
-    lop = np.minimum(np.floor(up).astype(int), n_nodes - 2)
-    ap_ = up - lop
-    H = np.zeros((n_nodes, n_nodes))
-    np.add.at(H, (lop, lop), (1 - ap_) ** 2)
-    np.add.at(H, (lop + 1, lop + 1), ap_ ** 2)
-    np.add.at(H, (lop, lop + 1), (1 - ap_) * ap_)
-    np.add.at(H, (lop + 1, lop), (1 - ap_) * ap_)
+    H, _ = nodes.normal_equations(t_pose, np.zeros((len(t_pose), 1)))
     prior = [1 / (a.pose_noise_pos / s) ** 2] * 3 + [1 / math.radians(a.pose_noise_rot_deg) ** 2] * 3
     F_nodes = np.zeros((6 * n_nodes, 6 * n_nodes))
     for k in range(6):

@@ -39,35 +39,6 @@ def smooth_poses(pos, rot, window=161):
             Rotation.from_quat(q / np.linalg.norm(q, axis=1, keepdims=True)))
 
 
-class Nodes:
-    """Values linear between nodes `spacing` s apart from t0."""
-
-    def __init__(self, t0, t1, spacing):
-        self.t0, self.spacing = t0, spacing
-        self.count = int(math.ceil((t1 - t0) / spacing)) + 1
-
-    def at(self, times):  # (left node, weight of the right one)
-        u = (times - self.t0) / self.spacing
-        lo = np.minimum(np.floor(u).astype(int), self.count - 2)
-        return lo, u - lo
-
-    def value(self, values, times):
-        lo, al = self.at(times)
-        return (1 - al)[:, None] * values[lo] + al[:, None] * values[lo + 1]
-
-    def normal_equations(self, times, values):
-        """H = sum h h^T and b = sum h v^T of the hat functions h at `times`."""
-        lo, al = self.at(times)
-        H = np.zeros((self.count, self.count))
-        for i, j, w in ((lo, lo, (1 - al) ** 2), (lo + 1, lo + 1, al ** 2),
-                        (lo, lo + 1, (1 - al) * al), (lo + 1, lo, (1 - al) * al)):
-            np.add.at(H, (i, j), w)
-        b = np.zeros((self.count, values.shape[1]))
-        np.add.at(b, lo, (1 - al)[:, None] * values)
-        np.add.at(b, lo + 1, al[:, None] * values)
-        return H, b
-
-
 def matched_returns(scans_exact, scans_noisy):
     """The returns both logs have, per scan (a noisy range can leave the window)."""
     pe, pn, scan_of = [], [], []
@@ -103,7 +74,7 @@ def main():
     t_noisy, pos_raw, rot_raw = crb.read_poses(f"{a.noisy if not a.synthetic else a.exact}/poses.txt")
     if not np.allclose(t_pose, t_noisy):
         raise SystemExit("the two logs' poses have other stamps: not twins")
-    nodes = Nodes(t_pose[0], t_pose[-1], a.node_spacing)
+    nodes = crb.Nodes(t_pose[0], t_pose[-1], a.node_spacing)
     if a.synthetic:
         rng = np.random.default_rng(7)
         error = np.concatenate([rng.normal(0, 5.5e-3, (nodes.count, 3)),
@@ -163,10 +134,7 @@ def main():
         beam /= np.linalg.norm(beam, axis=1, keepdims=True)
         w = 1 / (0.05 * np.maximum(np.abs((beam * n).sum(1)), a.min_incidence)) ** 2
         per_node = np.concatenate([s * n, np.cross(Rq, n)], 1)
-        helper = np.where(np.abs(normals[:, 0:1]) < 0.9, [[1, 0, 0]], [[0, 1, 0]])
-        u1 = np.cross(normals, helper)
-        u1 /= np.linalg.norm(u1, axis=1, keepdims=True)
-        u2 = np.cross(normals, u1)
+        u1, u2 = crb.tangent_basis(normals)
         nx = 6 * nodes.count
         lo_p, al_p = lo[scan_of], al[scan_of]
         cols = np.concatenate([6 * lo_p[:, None] + np.arange(6), 6 * (lo_p + 1)[:, None] + np.arange(6),
