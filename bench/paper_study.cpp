@@ -289,16 +289,19 @@ int run_study(int argc, char** argv) {
       if (motion_rotation_flag->count() > 0) sim.motion_rotation = deg2rad(motion_rotation_deg);
       sim.motion_translation = motion_translation;
       const SimLog log = simulate(sim);
+      const auto noise_free_trajectory = [&] {  // the same motion, for the research diagnostics
+        SimOptions clean = sim;
+        clean.pose_noise_pos = 0;
+        clean.pose_noise_rot = 0;
+        return simulate(clean).trajectory();
+      };
       const LidarLog raw = log.lidar_log();
       const LidarLog scans = raw.prepared(deg2rad(smooth_ranges_deg), thin);
       Trajectory poses =
           smooth > 0 ? smooth_trajectory(log.trajectory(), smooth) : log.trajectory();
       if (oracle != "none") {
-        SimOptions clean = sim;
-        clean.pose_noise_pos = 0;
-        clean.pose_noise_rot = 0;
         PoseCorrection residual =
-            true_slow_residual(poses, simulate(clean).trajectory(), correction.node_spacing);
+            true_slow_residual(poses, noise_free_trajectory(), correction.node_spacing);
         if (oracle == "rotation" || oracle == "yaw" || oracle == "tilt") residual.delta.clear();
         for (Eigen::Vector3d& theta : residual.theta) {
           if (oracle == "yaw") theta.head<2>().setZero();
@@ -355,28 +358,28 @@ int run_study(int argc, char** argv) {
             correction_rounds, white_rotation, run_correction);
         r = corrected.calibration;
         if (!residual_csv.empty()) {
-          SimOptions clean = sim;
-          clean.pose_noise_pos = 0;
-          clean.pose_noise_rot = 0;
-          const Trajectory truth = simulate(clean).trajectory();
+          const Trajectory truth = noise_free_trajectory();
+          // One row: what `correction`, estimated on `before`, left of before's true residual.
+          const auto add_row = [&](int round, const Trajectory& before,
+                                   const PoseCorrection& correction) {
+            residuals +=
+                env + "," + std::to_string(seed) + "," + std::to_string(round) +
+                residual_fields(true_slow_residual(before, truth, correction.spacing), correction) +
+                "\n";
+          };
           Trajectory rounds_poses = poses;
           int round = 0;
           for (const PoseCorrectionReport& c : corrected.corrections) {
-            const PoseCorrection residual =
-                true_slow_residual(rounds_poses, truth, c.correction.spacing);
-            residuals += env + "," + std::to_string(seed) + "," + std::to_string(++round) +
-                         residual_fields(residual, c.correction) + "\n";
+            add_row(++round, rounds_poses, c.correction);
             rounds_poses = c.correction.apply(rounds_poses);
           }
           if (correction_at_truth && !corrected.corrections.empty()) {  // round 0
             PoseCorrectionOptions at_truth = run_correction;
             at_truth.stride = corrected.corrections.front().stride;
-            const PoseCorrectionReport c = estimate_pose_correction(
-                scans, poses, log.truth, cost_options, white_rotation, at_truth);
-            residuals += env + "," + std::to_string(seed) + ",0" +
-                         residual_fields(true_slow_residual(poses, truth, c.correction.spacing),
-                                         c.correction) +
-                         "\n";
+            add_row(0, poses,
+                    estimate_pose_correction(scans, poses, log.truth, cost_options, white_rotation,
+                                             at_truth)
+                        .correction);
           }
         }
         for (const PoseCorrectionReport& c : corrected.corrections) {
