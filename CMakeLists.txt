@@ -49,6 +49,7 @@ add_library(rqecal
   host/planes.cpp
   host/calibrate.cpp
   host/pose_correction.cpp
+  host/plane_refinement.cpp
   host/sweep.cpp
   host/opencl/opencl_backend.cpp
   host/sim/simulate.cpp

@@ -11,6 +11,7 @@
 #include "cli/cost_flags.hpp"
 #include "rqecal/calibrate.hpp"
 #include "rqecal/io.hpp"
+#include "rqecal/plane_refinement.hpp"
 #include "rqecal/pose_correction.hpp"
 #include "rqecal/simulate.hpp"
 
@@ -95,6 +96,9 @@ int run_study(int argc, char** argv) {
   int correct_poses = -1;
   PoseCorrectionOptions correction;
   std::string oracle = "none";
+  std::string refine = "none";
+  bool refine_from_truth = false;
+  PlaneRefinementOptions refinement;
   // The cost model as rqecal calibrate takes it: the same flags and defaults.
   rqecal::cli::CostModelFlags model("point-mean", /*allow_auto_precision=*/true);
   int correction_positions = 0;
@@ -193,6 +197,32 @@ int run_study(int argc, char** argv) {
       ->capture_default_str();
   app.add_flag("--correction-joint", correction.joint_calibration,
                "Research: free the calibration in the pose correction too (no prior on it)");
+  app.add_option("--refine", refine,
+                 "After the search: none, or planes (the joint refinement of the calibration "
+                 "and the trajectory on planar patches, rqecal calibrate --refine)")
+      ->check(CLI::IsMember({"none", "planes"}))
+      ->capture_default_str();
+  app.add_option("--refine-flatness", refinement.patch_flatness,
+                 "Research: the refinement's patch flatness, m")
+      ->capture_default_str();
+  app.add_option("--refine-patch", refinement.patch_size,
+                 "Research: the refinement's largest patch, m")
+      ->capture_default_str();
+  app.add_option("--refine-spacing", refinement.node_spacing,
+                 "Research: the refinement's node spacing, s")
+      ->capture_default_str();
+  app.add_option("--refine-iterations", refinement.iterations,
+                 "Research: the refinement's Gauss-Newton steps per association round")
+      ->capture_default_str();
+  app.add_option("--refine-rounds", refinement.association_rounds,
+                 "Research: the refinement's association rounds")
+      ->capture_default_str();
+  app.add_flag("--refine-from-truth", refine_from_truth,
+               "Research: start the refinement 1 cm / 0.1 deg / 0.5 % from the truth, not at "
+               "the search's result");
+  app.add_option("--refine-smoothness", refinement.smoothness,
+                 "Research: the refinement's smoothness weight, in raw poses")
+      ->capture_default_str();
   app.add_option("--oracle", oracle,
                  "Research: give the search the smoothed poses less their true slow residual "
                  "(hat-function means on --correction-spacing nodes, linear between): none, "
@@ -267,7 +297,8 @@ int run_study(int argc, char** argv) {
       "env,seed,round,true_rot_x_deg,true_rot_y_deg,true_rot_z_deg,left_rot_x_deg,"
       "left_rot_y_deg,left_rot_z_deg,true_pos_x_mm,true_pos_y_mm,true_pos_z_mm,left_pos_x_mm,"
       "left_pos_y_mm,left_pos_z_mm\n";
-  const int correction_rounds = correct_poses >= 0 ? correct_poses : (smooth > 0 ? kDefaultPoseCorrectionRounds : 0);
+  const int correction_rounds =
+      correct_poses >= 0 ? correct_poses : (smooth > 0 ? kDefaultPoseCorrectionRounds : 0);
   std::stringstream list(envs);
   std::string env;
   char buf[512];
@@ -357,6 +388,30 @@ int run_study(int argc, char** argv) {
             scans, poses, cost_options, stages, options, [&] { return make_opencl_backend(grid); },
             correction_rounds, white_rotation, run_correction);
         r = corrected.calibration;
+        if (refine == "planes") {
+          Calibration refine_start = r.result;
+          if (refine_from_truth) {
+            refine_start = log.truth;
+            refine_start.x += 0.01;
+            refine_start.y -= 0.01;
+            refine_start.z += 0.01;
+            refine_start.roll += deg2rad(0.1);
+            refine_start.pitch += deg2rad(0.1);
+            refine_start.yaw += deg2rad(0.1);
+            refine_start.scale *= 1.005;
+          }
+          const PlaneRefinementReport refined = refine_on_planes(
+              raw, log.trajectory(), poses, refine_start, options.free, refinement);
+          const std::array<double, 7> j = signed_errors(r.result, log.truth);
+          std::fprintf(stderr,
+                       "searched %s %d: %.3f %.3f %.3f mm %.4f %.4f %.4f deg %.4f e-3; refined on "
+                       "%zu patches (%zu of %zu returns) in %.1f s, range noise %.1f mm\n",
+                       env.c_str(), seed, j[0], j[1], j[2], j[3], j[4], j[5], j[6], refined.patches,
+                       refined.returns_on_patches, refined.returns, refined.seconds,
+                       1e3 * refined.range_noise);
+          r.result = refined.result;
+          r.seconds += refined.seconds;
+        }
         if (!residual_csv.empty()) {
           const Trajectory truth = noise_free_trajectory();
           // One row: what `correction`, estimated on `before`, left of before's true residual.

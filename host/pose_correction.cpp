@@ -34,19 +34,6 @@ bool PoseCorrectionOptions::IsValid(std::string* why) const {
 
 namespace {
 
-// Node n and the weight of node n + 1 at time t.
-void node_at(const PoseCorrection& c, double t, std::size_t* n, double* a) {
-  const double last = static_cast<double>(c.theta.size() - 1);
-  const double f = std::clamp((t - c.t0) / c.spacing, 0.0, last);
-  *n = std::min(static_cast<std::size_t>(f), c.theta.size() - 2);
-  *a = f - static_cast<double>(*n);
-}
-
-Eigen::Vector3d rotation_log(const Eigen::Matrix3d& R) {
-  const Eigen::AngleAxisd aa(R);
-  return aa.angle() * aa.axis();
-}
-
 // The left Jacobian of SO(3): Exp(theta + d) = Exp(J_l(theta) d) Exp(theta) to first order.
 Eigen::Matrix3d left_jacobian(const Eigen::Vector3d& theta) {
   const double phi = theta.norm();
@@ -207,7 +194,7 @@ class PoseCorrectionObjective::Impl {
         const std::uint32_t s = cloud_.scan[i];
         std::size_t n = 0;
         double a = 0;
-        node_at(nodes_, log_.stamps[s] + calib.time_offset, &n, &a);
+        nodes_.bracket(log_.stamps[s] + calib.time_offset, &n, &a);
         if (joint_) {
           const Eigen::Vector3d g = rotation[s].transpose() * point_gradient_[i];  // camera axes
           const Eigen::Vector3d p_L =
@@ -440,11 +427,11 @@ PoseCorrection true_slow_residual(const Trajectory& smoothed, const Trajectory& 
   std::vector<double> weight(c.theta.size(), 0.0);
   for (std::size_t k = 0; k < s.size(); ++k) {
     const Eigen::Vector3d rotation =
-        rotation_log(t[k].q_G_C.toRotationMatrix() * s[k].q_G_C.toRotationMatrix().transpose());
+        log_so3(t[k].q_G_C.toRotationMatrix() * s[k].q_G_C.toRotationMatrix().transpose());
     const Eigen::Vector3d position = t[k].t_G_C - s[k].t_G_C;
     std::size_t n = 0;
     double a = 0;
-    node_at(c, s[k].stamp, &n, &a);
+    c.bracket(s[k].stamp, &n, &a);
     for (const auto& [node, w] : {std::pair{n, 1 - a}, std::pair{n + 1, a}}) {
       c.theta[node] += w * rotation;
       c.delta[node] += w * position;
@@ -460,6 +447,13 @@ PoseCorrection true_slow_residual(const Trajectory& smoothed, const Trajectory& 
   return c;
 }
 
+void PoseCorrection::bracket(double t, std::size_t* node, double* weight) const {
+  const double last = static_cast<double>(theta.size() - 1);
+  const double f = std::clamp((t - t0) / spacing, 0.0, last);
+  *node = std::min(static_cast<std::size_t>(f), theta.size() - 2);
+  *weight = f - static_cast<double>(*node);
+}
+
 Eigen::Vector3d PoseCorrection::at(double t) const { return interpolated(theta, t); }
 
 Eigen::Vector3d PoseCorrection::delta_at(double t) const { return interpolated(delta, t); }
@@ -470,7 +464,7 @@ Eigen::Vector3d PoseCorrection::interpolated(const std::vector<Eigen::Vector3d>&
   if (values.size() == 1) return values[0];
   std::size_t n = 0;
   double a = 0;
-  node_at(*this, t, &n, &a);
+  bracket(t, &n, &a);
   return (1 - a) * values[n] + a * values[n + 1];
 }
 
@@ -512,7 +506,7 @@ double rms_per_axis(const Trajectory& raw, const Trajectory& smoothed, const cha
 
 double white_rotation_noise(const Trajectory& raw, const Trajectory& smoothed) {
   return rms_per_axis(raw, smoothed, "white_rotation_noise", [](const Pose& r, const Pose& s) {
-    return rotation_log(r.q_G_C.toRotationMatrix() * s.q_G_C.toRotationMatrix().transpose());
+    return log_so3(r.q_G_C.toRotationMatrix() * s.q_G_C.toRotationMatrix().transpose());
   });
 }
 

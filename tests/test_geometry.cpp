@@ -86,6 +86,14 @@ TEST(Geometry, ParamNamesRoundTrip) {
   EXPECT_EQ(Calibration::from_array(c.to_array()).to_array(), c.to_array());
 }
 
+TEST(Geometry, LogSo3InvertsExpSo3) {
+  for (const Eigen::Vector3d& w :
+       {Eigen::Vector3d(0.3, -0.2, 0.1), Eigen::Vector3d(0, 0, 3.0), Eigen::Vector3d(1e-9, 0, 0)}) {
+    EXPECT_LT((log_so3(exp_so3(w)) - w).norm(), 1e-12) << w.transpose();
+  }
+  EXPECT_EQ(log_so3(Eigen::Matrix3d::Identity()), Eigen::Vector3d::Zero());
+}
+
 TEST(Interpolation, MidpointIsHalfwayInTranslationAndSlerpInRotation) {
   Pose a, b;
   a.stamp = 10;

@@ -17,6 +17,8 @@ Eigen::Matrix3d skew(const Eigen::Vector3d& v);
 
 // Exp map of so(3): rotation by |w| about w / |w|.
 Eigen::Matrix3d exp_so3(const Eigen::Vector3d& w);
+// Its inverse: the rotation vector of R, angle in [0, pi].
+Eigen::Vector3d log_so3(const Eigen::Matrix3d& R);
 
 constexpr double kPi = 3.14159265358979323846;
 constexpr double deg2rad(double deg) { return deg * kPi / 180.0; }

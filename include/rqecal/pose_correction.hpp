@@ -80,6 +80,8 @@ struct PoseCorrection {
   // Zero rotations on nodes `spacing` apart over the trajectory's span (at least two nodes).
   static PoseCorrection zero_over(const Trajectory& trajectory, double spacing);
 
+  // The node n before t and the weight of node n + 1 (at least two nodes; clamped at the ends).
+  void bracket(double t, std::size_t* node, double* weight) const;
   Eigen::Vector3d at(double t) const;
   Eigen::Vector3d delta_at(double t) const;
   Trajectory apply(const Trajectory& trajectory) const;

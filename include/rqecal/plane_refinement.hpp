@@ -1,0 +1,70 @@
+#pragma once
+// The calibration refined together with the trajectory on the world's planar patches
+// (docs/cost.md, "Refining on planes"): a joint Gauss-Newton on the model of bench/crb.py, whose
+// Cramer-Rao bound it comes near.
+// - Each return lies on a planar patch, whose offset and tilt are unknown; its residual is its
+//   distance across the patch, with the range noise along its beam.
+// - The trajectory is the smoothed one corrected on nodes every node_spacing s (position and
+//   rotation, linear between nodes, as PoseCorrection). The raw poses observe it with their
+//   white noise, and a smoothness prior weighs the correction's second differences.
+// - The calibration's free parameters have no prior.
+// Least squares on such residuals is biased: a tilt that makes the beams graze their patches
+// projects less of the range noise on the normals. So each residual's expected square from
+// that noise, sigma^2 (n . b)^2, is subtracted (an errors-in-variables correction).
+#include <array>
+#include <cstddef>
+#include <string>
+#include <vector>
+
+#include "rqecal/calibration.hpp"
+#include "rqecal/geometry.hpp"
+#include "rqecal/lidar.hpp"
+#include "rqecal/pose_correction.hpp"
+#include "rqecal/trajectory.hpp"
+
+namespace rqecal {
+
+struct PlaneRefinementOptions {
+  double node_spacing = 0.05;  // s; 0.25 s leaves tilt between nodes that moves far returns
+  // The smoothness prior: each node's second difference weighs as this many raw poses.
+  double smoothness = 1e3;
+  // Patches: voxels of patch_size m, halved up to patch_levels - 1 times until their returns
+  // (ranges smoothed over +-association_half_angle) are planar: the smallest principal std at
+  // most patch_flatness and the middle one at least that (a patch, not a line).
+  double patch_size = 1.0;
+  int patch_levels = 3;
+  std::size_t patch_min_points = 30;
+  double patch_flatness = 0.04;  // m
+  double association_half_angle = deg2rad(4);
+  int iterations = 3;  // Gauss-Newton steps per association round
+  // The patches are found again on the refined cloud this many times less one: a start a few
+  // tenths of a degree off blurs the cloud the first patches are found on.
+  int association_rounds = 2;
+  // The normal equations are dense in the nodes: beyond this many, the spacing widens.
+  std::size_t max_nodes = 1600;
+  bool IsValid(std::string* why) const;
+};
+
+struct PlaneRefinementReport {
+  Calibration start, result;
+  PoseCorrection correction;  // of the smoothed poses, positions in egomotion units
+  std::size_t returns = 0, returns_on_patches = 0, patches = 0;  // of the last round
+  std::size_t returns_gated = 0;  // on patches, left out of the last step: far off their patch
+  double range_noise = 0;     // m, along the beam: from the residuals, at the last step
+  double position_noise = 0;  // egomotion units, and rad: what pose smoothing took away
+  double rotation_noise = 0;
+  std::vector<double> rms_residual;  // m, across the patches (not gated), before each step and
+                                     // after the last
+  double seconds = 0;
+};
+
+// Refines `start` (its free parameters among x .. scale; the time offset is held) on `returns`,
+// the raw lidar returns, with `raw_poses` and `smoothed_poses` (the same stamps). Throws
+// rqecal::Error on invalid options, trajectories of different lengths, poses that were not
+// smoothed (no noise to weigh them by), or fewer than 100 returns on patches.
+PlaneRefinementReport refine_on_planes(const LidarLog& returns, const Trajectory& raw_poses,
+                                       const Trajectory& smoothed_poses, const Calibration& start,
+                                       const std::array<bool, kNumParams>& free,
+                                       const PlaneRefinementOptions& options = {});
+
+}  // namespace rqecal

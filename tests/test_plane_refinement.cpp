@@ -1,0 +1,99 @@
+// The joint refinement on planar patches: it recovers a known calibration where its model holds
+// (planar worlds, small noise), from a start the search could leave, and refuses what it cannot
+// weigh.
+#include <gtest/gtest.h>
+
+#include <cmath>
+#include <string>
+
+#include "rqecal/error.hpp"
+#include "rqecal/geometry.hpp"
+#include "rqecal/plane_refinement.hpp"
+#include "rqecal/simulate.hpp"
+
+namespace rqecal {
+namespace {
+
+SimLog quiet_log(const std::string& env) {
+  SimOptions o;
+  o.env = env;
+  o.duration = 12;  // 4 s leave the room's pitch to a few patches: 0.04 deg off from the truth
+  o.beam_step = deg2rad(1);
+  o.range_noise = 0.005;
+  o.pose_noise_pos = 0.002;
+  o.pose_noise_rot = deg2rad(0.05);
+  return simulate(o);
+}
+
+Calibration off_by(const Calibration& truth) {
+  Calibration c = truth;
+  c.x += 0.02;
+  c.y -= 0.015;
+  c.z += 0.02;
+  c.roll += deg2rad(0.4);
+  c.pitch -= deg2rad(0.3);
+  c.yaw += deg2rad(0.5);
+  c.scale *= 1.02;
+  return c;
+}
+
+TEST(PlaneRefinement, RecoversTheCalibrationInPlanarWorlds) {
+  for (const std::string env : {"room", "plane_city"}) {
+    const SimLog log = quiet_log(env);
+    const Trajectory raw = log.trajectory();
+    const Trajectory smoothed = smooth_trajectory(raw, 0.2);
+    std::array<bool, kNumParams> free{};
+    for (int p = 0; p <= kScale; ++p) free[p] = true;
+    const PlaneRefinementReport r =
+        refine_on_planes(log.lidar_log(), raw, smoothed, off_by(log.truth), free);
+    EXPECT_GT(r.patches, 50u) << env;
+    EXPECT_GT(r.returns_on_patches, r.returns / 2) << env;
+    // The residual falls to the range noise's share across the patches (5 mm at most).
+    ASSERT_GE(r.rms_residual.size(), 2u);
+    EXPECT_LT(r.rms_residual.back(), 0.005) << env;
+    EXPECT_LT(r.rms_residual.back(), r.rms_residual.front()) << env;
+    EXPECT_NEAR(r.range_noise, 0.005, 0.001) << env;
+    const Calibration& c = r.result;
+    EXPECT_NEAR(c.x, log.truth.x, 0.002) << env;
+    EXPECT_NEAR(c.y, log.truth.y, 0.002) << env;
+    EXPECT_NEAR(c.z, log.truth.z, 0.004) << env;
+    EXPECT_NEAR(c.roll, log.truth.roll, deg2rad(0.05)) << env;
+    EXPECT_NEAR(c.pitch, log.truth.pitch, deg2rad(0.05)) << env;
+    EXPECT_NEAR(c.yaw, log.truth.yaw, deg2rad(0.05)) << env;
+    EXPECT_NEAR(c.scale / log.truth.scale, 1, 1.5e-3) << env;
+    EXPECT_EQ(c.time_offset, log.truth.time_offset) << env;
+  }
+}
+
+TEST(PlaneRefinement, HoldsWhatIsNotFree) {
+  const SimLog log = quiet_log("room");
+  const Trajectory raw = log.trajectory();
+  const Trajectory smoothed = smooth_trajectory(raw, 0.2);
+  std::array<bool, kNumParams> free{};
+  free[kX] = free[kY] = free[kYaw] = true;
+  const Calibration start = off_by(log.truth);
+  const PlaneRefinementReport r = refine_on_planes(log.lidar_log(), raw, smoothed, start, free);
+  EXPECT_EQ(r.result.z, start.z);
+  EXPECT_EQ(r.result.roll, start.roll);
+  EXPECT_EQ(r.result.pitch, start.pitch);
+  EXPECT_EQ(r.result.scale, start.scale);
+  EXPECT_NE(r.result.x, start.x);
+}
+
+TEST(PlaneRefinement, RefusesPosesThatWereNotSmoothed) {
+  const SimLog log = quiet_log("room");
+  const Trajectory raw = log.trajectory();
+  std::array<bool, kNumParams> free{};
+  free[kX] = true;
+  EXPECT_THROW(refine_on_planes(log.lidar_log(), raw, raw, log.truth, free), Error);
+  std::vector<Pose> fewer(raw.poses().begin(), raw.poses().end() - 1);
+  EXPECT_THROW(refine_on_planes(log.lidar_log(), raw, Trajectory(fewer), log.truth, free), Error);
+  PlaneRefinementOptions bad;
+  bad.node_spacing = 0;
+  std::string why;
+  EXPECT_FALSE(bad.IsValid(&why));
+  EXPECT_NE(why.find("node_spacing"), std::string::npos);
+}
+
+}  // namespace
+}  // namespace rqecal
