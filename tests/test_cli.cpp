@@ -156,6 +156,40 @@ TEST(Cli, SimulateTakesTheMotionAmplitude) {
   EXPECT_FALSE(exists(base + "50/poses.txt"));
 }
 
+TEST(Cli, CalibrateRefinesOnPlanes) {
+  const std::string dir = ::testing::TempDir() + "/rqecal_cli_refine";
+  CliRun r = run("simulate --env plane_city --seed 3 --duration 6 --beam-deg 1 --out " + dir);
+  ASSERT_EQ(r.code, 0) << r.output;
+  std::ifstream truth_file(dir + "/truth.json");
+  const nlohmann::json truth = nlohmann::json::parse(truth_file)["calibration"];
+  const std::string input = " --poses " + dir + "/poses.txt --scans " + dir + "/scans.txt" +
+                            " --init 0.15,-0.1,0.25,-3,2,10,1.1 --quiet --out " + dir +
+                            "/calib.json";
+  r = run("calibrate" + input + " --refine planes --smooth-poses 0");
+  EXPECT_NE(r.code, 0);
+  EXPECT_NE(r.output.find("--refine planes needs --smooth-poses"), std::string::npos) << r.output;
+  EXPECT_FALSE(exists(dir + "/calib.json"));
+  r = run("calibrate" + input + " --refine planes");
+  ASSERT_EQ(r.code, 0) << r.output;
+  EXPECT_NE(r.output.find("refined on"), std::string::npos) << r.output;
+  std::ifstream out(dir + "/calib.json");
+  const nlohmann::json j = nlohmann::json::parse(out);
+  const nlohmann::json& refinement = j["refinement"];
+  EXPECT_EQ(refinement["method"], "planes");
+  EXPECT_GT(refinement["patches"].get<int>(), 100);
+  EXPECT_GT(refinement["returns_on_patches"].get<double>(),
+            0.5 * refinement["returns"].get<double>());
+  EXPECT_NEAR(refinement["range_noise_m"].get<double>(), 0.05, 0.01);
+  EXPECT_NE(refinement["before"]["z"], j["calibration"]["z"]);
+  // A short log: the refined answer near the truth, not at the paper's accuracy.
+  for (const char* k : {"x", "y", "z"}) {
+    EXPECT_NEAR(j["calibration"][k].get<double>(), truth[k].get<double>(), 0.03) << k;
+  }
+  for (const char* k : {"roll", "pitch", "yaw"}) {
+    EXPECT_NEAR(j["calibration"][k].get<double>(), truth[k].get<double>(), 0.5) << k;
+  }
+}
+
 TEST(Cli, SweepWritesCsvAndPng) {
   const std::string dir = ::testing::TempDir() + "/rqecal_cli_sweep";
   CliRun r = run("simulate --env room --seed 2 --duration 1 --beam-deg 2 --out " + dir);

@@ -14,6 +14,7 @@
 #include "rqecal/cost.hpp"
 #include "rqecal/error.hpp"
 #include "rqecal/io.hpp"
+#include "rqecal/plane_refinement.hpp"
 #include "rqecal/pose_correction.hpp"
 #include "rqecal/simulate.hpp"
 #include "rqecal/sweep.hpp"
@@ -283,7 +284,7 @@ void add_calibrate_command(CLI::App& app) {
   flags->add(cmd);
   struct Args {
     std::string init, estimate = "scale", fix, out, schedule = "auto", correct_poses = "auto";
-    std::string coarse_kernel = "isotropic";
+    std::string coarse_kernel = "isotropic", refine = "none";
     CalibrateOptions options;
     double max_rotation_deg = 20, step_rotation_deg = 2, time_offset = 0, skin = -1;
     bool quiet = false;
@@ -355,11 +356,26 @@ void add_calibrate_command(CLI::App& app) {
          "--correct-poses", a->correct_poses,
          "Rounds of slow pose-noise correction after the search: the pose rotations are "
          "corrected with the lidar (a prior from the white rotation noise that --smooth-poses "
-         "took away, nodes every 0.25 s), then the final search is repeated on them (docs/cost.md). "
+         "took away, nodes every 0.25 s), then the final search is repeated on them "
+         "(docs/cost.md). "
          "auto: 1 with --smooth-poses, else 0")
+      ->capture_default_str();
+  cmd->add_option("--refine", a->refine,
+                  "After the search: none, or planes: refine the calibration together with the "
+                  "trajectory on the scene's planar patches (Gauss-Newton on the returns' "
+                  "distances across them, the raw poses as measurements; needs --smooth-poses; "
+                  "holds the time offset). Research: on the simulated Plane City it takes z "
+                  "from 12.7 to ~6 mm, in the simulated room and parking lot it costs tilt "
+                  "(docs/cost.md, \"Refining on planes\")")
+      ->check(CLI::IsMember({"none", "planes"}))
       ->capture_default_str();
   cmd->add_flag("--quiet", a->quiet, "No progress on stderr");
   cmd->callback([=] {
+    if (a->refine == "planes" && !(flags->smooth_poses > 0)) {
+      throw Error(
+          "--refine planes needs --smooth-poses: it weighs the poses by the noise "
+          "smoothing takes away");
+    }
     CalibrateOptions options = a->options;
     options.initial = parse_calibration("--init", a->init, true);
     options.initial.time_offset = a->time_offset;
@@ -421,13 +437,29 @@ void add_calibrate_command(CLI::App& app) {
     all_stages.push_back(last);
     const std::string precision_requested = flags->precision;
     const bool grid = flags->backend == "opencl" && flags->neighbours == "grid";
-    flags->precision =
-        flags->grid_float(grid, log, trajectory, options, cost_options, all_stages) ? "float"
-                                                                                      : "double";
+    flags->precision = flags->grid_float(grid, log, trajectory, options, cost_options, all_stages)
+                           ? "float"
+                           : "double";
     const CorrectedCalibrationReport corrected = calibrate_correcting_poses(
         log, trajectory, cost_options, all_stages, options, [&] { return flags->make(); },
         correction_rounds, white_rotation, PoseCorrectionOptions{});
     const CalibrationReport& r = corrected.calibration;
+    Calibration result = r.result;
+    json refinement = {{"method", a->refine}};
+    if (a->refine == "planes") {
+      const PlaneRefinementReport refined =
+          refine_on_planes(load_scans(flags->scans), load_tum_poses(flags->poses), trajectory,
+                           r.result, options.free);
+      result = refined.result;
+      refinement["before"] = calibration_json(r.result);
+      refinement["patches"] = refined.patches;
+      refinement["returns"] = refined.returns;
+      refinement["returns_on_patches"] = refined.returns_on_patches;
+      refinement["returns_gated"] = refined.returns_gated;
+      refinement["range_noise_m"] = refined.range_noise;
+      refinement["rms_residual_m"] = refined.rms_residual;
+      refinement["seconds"] = refined.seconds;
+    }
     json correction = {{"rounds", corrected.corrections.size()},
                        {"searches_again", corrected.round_results.size()},
                        {"white_rotation_noise_deg", rad2deg(white_rotation)}};
@@ -453,12 +485,12 @@ void add_calibrate_command(CLI::App& app) {
     for (int p = 0; p < kNumParams; ++p) {
       if (!options.free[p]) fixed.push_back(param_name(p));
     }
-    const Eigen::Matrix4d T = r.result.T_C_L().matrix();
+    const Eigen::Matrix4d T = result.T_C_L().matrix();
     json matrix = json::array();
     for (int i = 0; i < 4; ++i) matrix.push_back({T(i, 0), T(i, 1), T(i, 2), T(i, 3)});
-    const Eigen::Quaterniond q(r.result.R_C_L());
+    const Eigen::Quaterniond q(result.R_C_L());
     const json out = {
-        {"calibration", calibration_json(r.result)},
+        {"calibration", calibration_json(result)},
         {"T_C_L", matrix},
         {"quaternion_xyzw", {q.x(), q.y(), q.z(), q.w()}},
         {"initial", calibration_json(r.initial)},
@@ -498,10 +530,11 @@ void add_calibrate_command(CLI::App& app) {
         {"thin", thin_used},
         {"schedule", schedule},
         {"pose_correction", correction},
+        {"refinement", refinement},
         {"neighbour_searches", r.neighbour_searches}};
     if (!a->out.empty()) write_text_file(a->out, out.dump(2) + "\n");
 
-    const Calibration& c = r.result;
+    const Calibration& c = result;
     std::printf(
         "calibration (T_C_L, lidar in the egomotion frame):\n"
         "  x %.4f m  y %.4f m  z %.4f m\n"
@@ -518,12 +551,21 @@ void add_calibrate_command(CLI::App& app) {
       std::printf("thinned: 1 return in %zu of each scan (--thin 1 keeps all)\n", thin_used);
     }
     if (!corrected.corrections.empty()) {
-      std::printf("poses corrected: %zu rounds, white rotation noise %.3g deg, correction rms %.3g "
-                  "deg, points moved %.3g mm rms%s (--correct-poses 0: off)\n",
-                  corrected.corrections.size(), rad2deg(white_rotation),
-                  corrected.corrections.back().correction.rms_deg(),
-                  1e3 * corrected.corrections.back().rms_shift,
-                  corrected.round_results.empty() ? ", too little to search again" : "");
+      std::printf(
+          "poses corrected: %zu rounds, white rotation noise %.3g deg, correction rms %.3g "
+          "deg, points moved %.3g mm rms%s (--correct-poses 0: off)\n",
+          corrected.corrections.size(), rad2deg(white_rotation),
+          corrected.corrections.back().correction.rms_deg(),
+          1e3 * corrected.corrections.back().rms_shift,
+          corrected.round_results.empty() ? ", too little to search again" : "");
+    }
+    if (a->refine == "planes") {
+      std::printf(
+          "refined on %llu planar patches (%llu of %llu returns), range noise %.1f mm\n",
+          static_cast<unsigned long long>(refinement["patches"].get<std::size_t>()),
+          static_cast<unsigned long long>(refinement["returns_on_patches"].get<std::size_t>()),
+          static_cast<unsigned long long>(refinement["returns"].get<std::size_t>()),
+          1e3 * refinement["range_noise_m"].get<double>());
     }
     if (!a->out.empty()) std::printf("wrote %s\n", a->out.c_str());
   });
