@@ -516,8 +516,12 @@ int run_study(int argc, char** argv) {
       unless(xtol == CalibrateOptions{}.xtol, ", xtol " + format_g(xtol)) +
       unless(study_options.min_scan_gap == CostOptions{}.min_scan_gap,
              ", scan gap " + std::to_string(study_options.min_scan_gap));
-  const std::string stride_note = unless(
-      coarse_stride_factor == 1, ", coarse strides x" + std::to_string(coarse_stride_factor));
+  const std::string stride_note =
+      unless(coarse_stride_factor == 1,
+             ", coarse strides x" + std::to_string(coarse_stride_factor)) +
+      unless(refine == "none", ", then refined on planes (--refine planes" +
+                                   std::string(refine_from_truth ? ", from near the truth" : "") +
+                                   ")");
   const CostOptions& resolved = study_options;
   const std::string kernel_note =
       !resolved.plane_kernel
