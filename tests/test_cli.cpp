@@ -165,10 +165,19 @@ TEST(Cli, CalibrateRefinesOnPlanes) {
   const std::string input = " --poses " + dir + "/poses.txt --scans " + dir + "/scans.txt" +
                             " --init 0.15,-0.1,0.25,-3,2,10,1.1 --quiet --out " + dir +
                             "/calib.json";
+  std::remove((dir + "/calib.json").c_str());  // from an earlier run
   r = run("calibrate" + input + " --refine planes --smooth-poses 0");
   EXPECT_NE(r.code, 0);
   EXPECT_NE(r.output.find("--refine planes needs --smooth-poses"), std::string::npos) << r.output;
   EXPECT_FALSE(exists(dir + "/calib.json"));
+  r = run("calibrate" + input + " --refine auto --smooth-poses 0 --schedule none --max-evals 3");
+  ASSERT_EQ(r.code, 0) << r.output;  // auto: no smoothing, no refinement
+  {
+    std::ifstream f(dir + "/calib.json");
+    const nlohmann::json j = nlohmann::json::parse(f);
+    EXPECT_EQ(j["refinement"]["method"], "none");
+    EXPECT_EQ(j["refinement"]["requested"], "auto");
+  }
   r = run("calibrate" + input + " --refine planes");
   ASSERT_EQ(r.code, 0) << r.output;
   EXPECT_NE(r.output.find("refined on"), std::string::npos) << r.output;

@@ -6,6 +6,7 @@
 #include <fstream>
 #include <memory>
 #include <nlohmann/json.hpp>
+#include <optional>
 #include <sstream>
 
 #include "cli/cost_flags.hpp"
@@ -361,13 +362,15 @@ void add_calibrate_command(CLI::App& app) {
          "auto: 1 with --smooth-poses, else 0")
       ->capture_default_str();
   cmd->add_option("--refine", a->refine,
-                  "After the search: none, or planes: refine the calibration together with the "
+                  "After the search: planes refines the calibration together with the "
                   "trajectory on the scene's planar patches (Gauss-Newton on the returns' "
                   "distances across them, the raw poses as measurements; needs --smooth-poses; "
-                  "holds the time offset). Research: on the simulated Plane City it takes z "
-                  "from 12.7 to ~6 mm, in the simulated room and parking lot it costs tilt "
+                  "holds the time offset); none keeps the search's result; auto: planes with "
+                  "--smooth-poses, keeping the search's result where too few returns lie on "
+                  "planes. Opt-in: on the simulated logs it takes z about 2x nearer the truth and "
+                  "the tilt to a third, but in a cluttered room, where it costs z 3 mm "
                   "(docs/cost.md, \"Refining on planes\")")
-      ->check(CLI::IsMember({"none", "planes"}))
+      ->check(CLI::IsMember({"auto", "none", "planes"}))
       ->capture_default_str();
   cmd->add_flag("--quiet", a->quiet, "No progress on stderr");
   cmd->callback([=] {
@@ -445,11 +448,21 @@ void add_calibrate_command(CLI::App& app) {
         correction_rounds, white_rotation, PoseCorrectionOptions{});
     const CalibrationReport& r = corrected.calibration;
     Calibration result = r.result;
-    json refinement = {{"method", a->refine}};
-    if (a->refine == "planes") {
-      const PlaneRefinementReport refined =
-          refine_on_planes(load_scans(flags->scans), load_tum_poses(flags->poses), trajectory,
-                           r.result, options.free);
+    const bool refine = a->refine == "planes" || (a->refine == "auto" && flags->smooth_poses > 0);
+    json refinement = {{"method", refine ? "planes" : "none"}, {"requested", a->refine}};
+    std::optional<PlaneRefinementReport> refined_report;
+    if (refine) {
+      try {
+        refined_report = refine_on_planes(load_scans(flags->scans), load_tum_poses(flags->poses),
+                                          trajectory, r.result, options.free);
+      } catch (const Error& e) {
+        if (a->refine == "planes") throw;
+        refinement["method"] = "none";
+        refinement["skipped"] = e.what();
+      }
+    }
+    if (refined_report) {
+      const PlaneRefinementReport& refined = *refined_report;
       result = refined.result;
       refinement["before"] = calibration_json(r.result);
       refinement["patches"] = refined.patches;
@@ -559,13 +572,15 @@ void add_calibrate_command(CLI::App& app) {
           1e3 * corrected.corrections.back().rms_shift,
           corrected.round_results.empty() ? ", too little to search again" : "");
     }
-    if (a->refine == "planes") {
+    if (refined_report) {
       std::printf(
           "refined on %llu planar patches (%llu of %llu returns), range noise %.1f mm\n",
           static_cast<unsigned long long>(refinement["patches"].get<std::size_t>()),
           static_cast<unsigned long long>(refinement["returns_on_patches"].get<std::size_t>()),
           static_cast<unsigned long long>(refinement["returns"].get<std::size_t>()),
           1e3 * refinement["range_noise_m"].get<double>());
+    } else if (refinement.contains("skipped")) {
+      std::printf("not refined: %s\n", refinement["skipped"].get<std::string>().c_str());
     }
     if (!a->out.empty()) std::printf("wrote %s\n", a->out.c_str());
   });
