@@ -40,8 +40,9 @@ struct PlaneRefinementOptions {
   // The patches are found again on the refined cloud this many times less one: a start a few
   // tenths of a degree off blurs the cloud the first patches are found on.
   int association_rounds = 2;
-  // The normal equations are dense in the nodes: beyond this many, the spacing widens.
-  std::size_t max_nodes = 1600;
+  // The normal equations are dense in the nodes (each step solves 6 per node, as their cube):
+  // beyond this many, the spacing widens (50 s and longer at 0.05 s).
+  std::size_t max_nodes = 1000;
   bool IsValid(std::string* why) const;
 };
 
