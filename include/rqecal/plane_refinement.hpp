@@ -51,8 +51,8 @@ struct PlaneRefinementReport {
   PoseCorrection correction;  // of the smoothed poses, positions in egomotion units
   std::size_t returns = 0, returns_on_patches = 0, patches = 0;  // of the last round
   std::size_t returns_gated = 0;  // on patches, left out of the last step: far off their patch
-  double range_noise = 0;     // m, along the beam: from the residuals, at the last step
-  double position_noise = 0;  // egomotion units, and rad: what pose smoothing took away
+  double range_noise = 0;         // m, along the beam: from the residuals, at the last step
+  double position_noise = 0;      // egomotion units, and rad: what pose smoothing took away
   double rotation_noise = 0;
   std::vector<double> rms_residual;  // m, across the patches (not gated), before each step and
                                      // after the last
