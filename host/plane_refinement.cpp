@@ -197,17 +197,26 @@ PlaneRefinementReport refine_on_planes(const LidarLog& returns, const Trajectory
   const std::size_t n_x = 6 * n_nodes + static_cast<std::size_t>(n_cal);
 
   Calibration calib = start;
+  // Each scan's pose with the correction so far.
+  std::vector<Eigen::Matrix3d> R_k(scan_pose.size());
+  std::vector<Eigen::Vector3d> t_k(scan_pose.size());
+  const auto correct_scan_poses = [&] {
+    for (std::size_t k = 0; k < scan_pose.size(); ++k) {
+      const ScanPose& sp = scan_pose[k];
+      if (!sp.valid) continue;
+      const double a = sp.weight;
+      R_k[k] =
+          exp_so3((1 - a) * correction.theta[sp.node] + a * correction.theta[sp.node + 1]) * sp.R;
+      t_k[k] = sp.t + (1 - a) * correction.delta[sp.node] + a * correction.delta[sp.node + 1];
+    }
+  };
+  correct_scan_poses();
   std::vector<Eigen::Vector3d> world(returns.num_points(), Eigen::Vector3d::Zero());
   const auto project_all = [&](const LidarLog& log) {
     const Eigen::Matrix3d R_CL = calib.R_C_L();
     for (const std::uint32_t i : usable) {
-      const ScanPose& s = scan_pose[scan_of[i]];
-      const double a = s.weight;
-      const Eigen::Matrix3d R =
-          exp_so3((1 - a) * correction.theta[s.node] + a * correction.theta[s.node + 1]) * s.R;
-      const Eigen::Vector3d t =
-          s.t + (1 - a) * correction.delta[s.node] + a * correction.delta[s.node + 1];
-      world[i] = calib.scale * t + R * (R_CL * log.points_L[i] + calib.t_C_L());
+      const std::uint32_t k = scan_of[i];
+      world[i] = calib.scale * t_k[k] + R_k[k] * (R_CL * log.points_L[i] + calib.t_C_L());
     }
   };
 
@@ -285,16 +294,6 @@ PlaneRefinementReport refine_on_planes(const LidarLog& returns, const Trajectory
       const Eigen::Matrix3d dR[3] = {R_CL * skew(Eigen::Vector3d::UnitX()),
                                      Rz * Ry * skew(Eigen::Vector3d::UnitY()) * Rx,
                                      skew(Eigen::Vector3d::UnitZ()) * R_CL};
-      std::vector<Eigen::Matrix3d> R_k(scan_pose.size());
-      std::vector<Eigen::Vector3d> t_k(scan_pose.size());
-      for (std::size_t k = 0; k < scan_pose.size(); ++k) {
-        const ScanPose& sp = scan_pose[k];
-        if (!sp.valid) continue;
-        const double a = sp.weight;
-        R_k[k] =
-            exp_so3((1 - a) * correction.theta[sp.node] + a * correction.theta[sp.node + 1]) * sp.R;
-        t_k[k] = sp.t + (1 - a) * correction.delta[sp.node] + a * correction.delta[sp.node + 1];
-      }
       // Returns far off their patch (another surface in the voxel, a mixed edge) are left out of
       // this step: beyond kGate robust stds (1.4826 median |r|) of all residuals.
       for (std::uint32_t P = 0; P < n_patches; ++P) {
@@ -410,9 +409,9 @@ PlaneRefinementReport refine_on_planes(const LidarLog& returns, const Trajectory
           const Eigen::Vector3d u_L = p_L.normalized();
           const Eigen::Vector3d Rq = R * (R_CL * p_L + calib.t_C_L());
           const Eigen::Vector3d rel = s * t_k[scan] + Rq - planes[P].centre;
-          const double r = n.dot(rel);
+          const double r = residual[k];  // n . rel, from the gate's pass
           const Eigen::Vector3d beam = R * (R_CL * u_L);
-          const double gb = n.dot(beam);  // the range noise's share across the patch
+          const double gb = across[k];  // n . beam: the range noise's share across the patch
           int m = 0;
           const Eigen::Vector3d rot = Rq.cross(n), rot_g = beam.cross(n);
           for (int side = 0; side < 2; ++side) {
@@ -522,6 +521,7 @@ PlaneRefinementReport refine_on_planes(const LidarLog& returns, const Trajectory
         correction.delta[n] += step.segment<3>(static_cast<Eigen::Index>(6 * n));
         correction.theta[n] += step.segment<3>(static_cast<Eigen::Index>(6 * n + 3));
       }
+      correct_scan_poses();
       std::array<double, kNumParams> values = calib.to_array();
       for (int j = 0; j < kCalParams; ++j) {
         if (slot[j] >= 0) values[j] += step[static_cast<Eigen::Index>(6 * n_nodes + slot[j])];

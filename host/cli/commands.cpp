@@ -573,12 +573,9 @@ void add_calibrate_command(CLI::App& app) {
           corrected.round_results.empty() ? ", too little to search again" : "");
     }
     if (refined_report) {
-      std::printf(
-          "refined on %llu planar patches (%llu of %llu returns), range noise %.1f mm\n",
-          static_cast<unsigned long long>(refinement["patches"].get<std::size_t>()),
-          static_cast<unsigned long long>(refinement["returns_on_patches"].get<std::size_t>()),
-          static_cast<unsigned long long>(refinement["returns"].get<std::size_t>()),
-          1e3 * refinement["range_noise_m"].get<double>());
+      std::printf("refined on %zu planar patches (%zu of %zu returns), range noise %.1f mm\n",
+                  refined_report->patches, refined_report->returns_on_patches,
+                  refined_report->returns, 1e3 * refined_report->range_noise);
     } else if (refinement.contains("skipped")) {
       std::printf("not refined: %s\n", refinement["skipped"].get<std::string>().c_str());
     }
