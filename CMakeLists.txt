@@ -50,6 +50,7 @@ add_library(rqecal
   host/calibrate.cpp
   host/pose_correction.cpp
   host/plane_refinement.cpp
+  host/reduced_normal_equations.cpp
   host/sweep.cpp
   host/opencl/opencl_backend.cpp
   host/sim/simulate.cpp

@@ -7,6 +7,7 @@
 #include <cmath>
 #include <cstdint>
 
+#include "reduced_normal_equations.hpp"
 #include "rqecal/error.hpp"
 
 namespace rqecal {
@@ -247,7 +248,7 @@ PlaneRefinementReport refine_on_planes(const LidarLog& returns, const Trajectory
   std::vector<double> residual, across, magnitude;
   std::vector<char> active;
   std::vector<PatchSolve> solves;
-  Eigen::MatrixXd S(n_x, n_x);
+  ReducedNormalEquations normal(n_nodes, n_cal);
   Eigen::VectorXd g(n_x);
   std::vector<int> local(n_x, -1);
   std::vector<Eigen::Vector3d> B;
@@ -284,7 +285,7 @@ PlaneRefinementReport refine_on_planes(const LidarLog& returns, const Trajectory
     active.assign(order.size(), 1);
     solves.resize(n_patches);
     for (int iteration = 0;; ++iteration) {
-      S.setZero();
+      normal.clear();
       g.setZero();
       const double s = calib.scale;
       const Eigen::Matrix3d Rx = rotation_from_rpy(calib.roll, 0, 0);
@@ -446,9 +447,9 @@ PlaneRefinementReport refine_on_planes(const LidarLog& returns, const Trajectory
           }
           const Eigen::Vector3d Jp(-1, u1.dot(rel), u2.dot(rel));
           const Eigen::Vector3d Gp(0, u1.dot(beam), u2.dot(beam));
+          normal.add_outer(col.data(), J.data(), m, w);
           for (int a = 0; a < m; ++a) {
             const double wa = w * J[a];
-            for (int b = 0; b < m; ++b) S(col[a], col[b]) += wa * J[b];
             g[col[a]] += -wa * r + sigma2 * w * gb * G[a];
             int& l = local[col[a]];
             if (l < 0) {
@@ -472,16 +473,10 @@ PlaneRefinementReport refine_on_planes(const LidarLog& returns, const Trajectory
         }
         solve.llt.matrixL().solveInPlace(solve.C);
         solve.g = solve.llt.matrixL().solve(gp);
-        const Eigen::MatrixXd CtC = solve.C.transpose() * solve.C;
+        normal.subtract(solve.columns, solve.C);
         const Eigen::VectorXd Ctg = solve.C.transpose() * solve.g;
-        for (std::size_t a = 0; a < cols; ++a) {
-          const std::uint32_t ca = solve.columns[a];
-          g[ca] -= Ctg[static_cast<Eigen::Index>(a)];
-          for (std::size_t b = 0; b < cols; ++b) {
-            S(ca, solve.columns[b]) -=
-                CtC(static_cast<Eigen::Index>(a), static_cast<Eigen::Index>(b));
-          }
-        }
+        for (std::size_t a = 0; a < cols; ++a)
+          g[solve.columns[a]] -= Ctg[static_cast<Eigen::Index>(a)];
       }
 
       // The nodes' prior: the raw poses (H, b) and the smoothness of the correction.
@@ -490,33 +485,29 @@ PlaneRefinementReport refine_on_planes(const LidarLog& returns, const Trajectory
         const auto value = [&](std::size_t n) {
           return c < 3 ? correction.delta[n][c] : correction.theta[n][c - 3];
         };
+        // S(i, j) and S(j, i) += m / std^2, and the gradient at the correction so far.
         const auto add = [&](std::size_t i, std::size_t j, double m) {
-          S(6 * i + c, 6 * j + c) += m * inv;
+          normal.add(6 * i + c, 6 * j + c, m * inv);
           g[6 * i + c] -= m * inv * value(j);
+          if (i != j) g[6 * j + c] -= m * inv * value(i);
         };
         for (std::size_t n = 0; n < n_nodes; ++n) {
           g[6 * n + c] += b_raw[n][c] * inv;
           add(n, n, h_diag[n]);
-          if (n + 1 < n_nodes) {
-            add(n, n + 1, h_off[n]);
-            add(n + 1, n, h_off[n]);
-          }
+          if (n + 1 < n_nodes) add(n, n + 1, h_off[n]);
         }
         static constexpr double kSecondDifference[3] = {1, -2, 1};
         for (std::size_t n = 0; n + 2 < n_nodes; ++n) {
           for (int a = 0; a < 3; ++a) {
-            for (int b = 0; b < 3; ++b) {
+            for (int b = a; b < 3; ++b) {
               add(n + a, n + b, options.smoothness * kSecondDifference[a] * kSecondDifference[b]);
             }
           }
         }
       }
-      S.diagonal().array() += 1e-12 * S.diagonal().mean();
-      const Eigen::LLT<Eigen::MatrixXd> llt(S);
-      if (llt.info() != Eigen::Success) {
-        throw Error("plane refinement: the normal equations are not positive definite");
-      }
-      const Eigen::VectorXd step = llt.solve(g);
+      int solver_iterations = 0;
+      const Eigen::VectorXd step = normal.solve(g, 1e-12, &solver_iterations);
+      report.solver_iterations.push_back(solver_iterations);
       for (std::size_t n = 0; n < n_nodes; ++n) {
         correction.delta[n] += step.segment<3>(static_cast<Eigen::Index>(6 * n));
         correction.theta[n] += step.segment<3>(static_cast<Eigen::Index>(6 * n + 3));

@@ -471,6 +471,7 @@ void add_calibrate_command(CLI::App& app) {
       refinement["returns_gated"] = refined.returns_gated;
       refinement["range_noise_m"] = refined.range_noise;
       refinement["rms_residual_m"] = refined.rms_residual;
+      refinement["solver_iterations"] = refined.solver_iterations;
       refinement["seconds"] = refined.seconds;
     }
     json correction = {{"rounds", corrected.corrections.size()},

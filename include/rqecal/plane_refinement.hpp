@@ -40,9 +40,9 @@ struct PlaneRefinementOptions {
   // The patches are found again on the refined cloud this many times less one: a start a few
   // tenths of a degree off blurs the cloud the first patches are found on.
   int association_rounds = 2;
-  // The normal equations are dense in the nodes (each step solves 6 per node, as their cube):
-  // beyond this many, the spacing widens (50 s and longer at 0.05 s).
-  std::size_t max_nodes = 1000;
+  // Beyond this many nodes the spacing widens (500 s and longer at 0.05 s): each patch keeps a
+  // row of its Schur term per node it spans, 3 x 6 x 8 bytes.
+  std::size_t max_nodes = 10000;
   bool IsValid(std::string* why) const;
 };
 
@@ -56,6 +56,7 @@ struct PlaneRefinementReport {
   double rotation_noise = 0;
   std::vector<double> rms_residual;  // m, across the patches (not gated), before each step and
                                      // after the last
+  std::vector<int> solver_iterations;  // conjugate gradient steps, per Gauss-Newton step
   double seconds = 0;
 };
 
