@@ -45,9 +45,30 @@ void ReducedNormalEquations::add(std::size_t i, std::size_t j, double value) {
 }
 
 void ReducedNormalEquations::add_outer(const std::uint32_t* col, const double* J, int m, double w) {
-  for (int a = 0; a < m; ++a) {
+  // The node columns come first (ascending); their block goes straight to the band.
+  int nodes = 0;
+  while (nodes < m && col[nodes] < node_columns_) ++nodes;
+  if (nodes > 0 && col[nodes - 1] - col[0] >= kBand) {
+    for (int a = 0; a < m; ++a) {
+      for (int b = a; b < m; ++b) add(col[a], col[b], w * J[a] * J[b]);
+    }
+    return;
+  }
+  for (int a = 0; a < nodes; ++a) {
     const double wa = w * J[a];
-    for (int b = a; b < m; ++b) add(col[a], col[b], wa * J[b]);
+    double* row = &band_[col[a] * kBand] - col[a];  // row[j]: A(col[a], j)
+    for (int b = a; b < nodes; ++b) row[col[b]] += wa * J[b];
+    double* globals = &cross_(static_cast<Eigen::Index>(col[a]), 0);
+    for (int b = nodes; b < m; ++b) globals[col[b] - node_columns_] += wa * J[b];
+  }
+  for (int a = nodes; a < m; ++a) {
+    const double wa = w * J[a];
+    const auto i = static_cast<Eigen::Index>(col[a] - node_columns_);
+    for (int b = a; b < m; ++b) {
+      const auto j = static_cast<Eigen::Index>(col[b] - node_columns_);
+      corner_(i, j) += wa * J[b];
+      if (i != j) corner_(j, i) += wa * J[b];
+    }
   }
 }
 

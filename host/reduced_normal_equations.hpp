@@ -50,7 +50,8 @@ class ReducedNormalEquations {
   std::size_t node_columns_;
   int globals_;
   std::vector<double> band_;  // A(i, i + d) at i * kBand + d, node columns
-  Eigen::MatrixXd cross_;     // A over node rows and global columns
+  // A over node rows and global columns, a row's together.
+  Eigen::Matrix<double, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor> cross_;
   Eigen::MatrixXd corner_;    // A over the global columns
   std::vector<Patch> patches_;
 };
