@@ -60,11 +60,15 @@ Plane fit_plane(const std::vector<Eigen::Vector3d>& p, const std::vector<std::ui
 }
 
 // Patch per point (kNoPatch: none): voxels of options.patch_size, each halved until its points
-// are planar and spread in two directions (PlaneRefinementOptions).
+// are planar and spread in two directions (PlaneRefinementOptions). The voxels are aligned with
+// `frame` (world from voxel frame), so that the same log in another world frame gets the same
+// patches.
 std::vector<std::uint32_t> find_patches(const std::vector<Eigen::Vector3d>& p,
                                         const std::vector<std::uint32_t>& usable,
+                                        const Eigen::Isometry3d& frame,
                                         const PlaneRefinementOptions& options,
                                         std::uint32_t* count) {
+  const Eigen::Isometry3d to_voxels = frame.inverse();
   std::vector<std::uint32_t> patch(p.size(), kNoPatch);
   std::vector<std::vector<std::uint32_t>> groups{usable}, next;
   std::vector<std::pair<std::array<std::int64_t, 3>, std::uint32_t>> keyed;
@@ -76,7 +80,7 @@ std::vector<std::uint32_t> find_patches(const std::vector<Eigen::Vector3d>& p,
     for (const std::vector<std::uint32_t>& group : groups) {
       keyed.clear();
       for (const std::uint32_t i : group) {
-        const Eigen::Vector3d c = (p[i] / size).array().floor();
+        const Eigen::Vector3d c = (to_voxels * p[i] / size).array().floor();
         keyed.push_back({{static_cast<std::int64_t>(c.x()), static_cast<std::int64_t>(c.y()),
                           static_cast<std::int64_t>(c.z())},
                          i});
@@ -179,6 +183,18 @@ PlaneRefinementReport refine_on_planes(const LidarLog& returns, const Trajectory
     s.t = t;
     correction.bracket(stamp, &s.node, &s.weight);
   }
+  // Positions from the scans' mean: the scale acts about the world's origin, and far from it
+  // (geodetic coordinates) its column would all but repeat the nodes' translations. A shift of
+  // the whole cloud changes nothing else: each patch's offset takes it.
+  Eigen::Vector3d centre = Eigen::Vector3d::Zero();
+  std::size_t valid_scans = 0;
+  for (const ScanPose& sp : scan_pose) {
+    if (!sp.valid) continue;
+    centre += sp.t;
+    ++valid_scans;
+  }
+  if (valid_scans > 0) centre /= static_cast<double>(valid_scans);
+  for (ScanPose& sp : scan_pose) sp.t -= centre;
   std::vector<std::uint32_t> scan_of(returns.num_points());
   std::vector<std::uint32_t> usable;
   for (std::size_t k = 0; k < returns.num_scans(); ++k) {
@@ -212,6 +228,24 @@ PlaneRefinementReport refine_on_planes(const LidarLog& returns, const Trajectory
     }
   };
   correct_scan_poses();
+  // The voxels' frame: the first scan's pose, so that another world frame gives the same
+  // patches, turned and shifted from it by a generic amount. A surface lying on a voxel face
+  // (a wall in line with the world's axes, a first pose at the origin) would split into two
+  // interleaved halves, each offset by its returns' noise, which the room's walls did
+  // (z 13.3 -> 5.8 mm over four seeds with the grid shifted by 0.19 m).
+  const auto voxel_frame = [&] {
+    Eigen::Isometry3d frame = Eigen::Isometry3d::Identity();
+    for (std::size_t k = 0; k < scan_pose.size(); ++k) {
+      if (!scan_pose[k].valid) continue;
+      frame.linear() = R_k[k];
+      frame.translation() = calib.scale * t_k[k];
+      break;
+    }
+    Eigen::Isometry3d generic = Eigen::Isometry3d::Identity();
+    generic.linear() = exp_so3(Eigen::Vector3d(0.21, 0.13, 0.29));
+    generic.translation() = Eigen::Vector3d(0.37, 0.23, 0.11);
+    return frame * generic;
+  };
   std::vector<Eigen::Vector3d> world(returns.num_points(), Eigen::Vector3d::Zero());
   const auto project_all = [&](const LidarLog& log) {
     const Eigen::Matrix3d R_CL = calib.R_C_L();
@@ -257,7 +291,8 @@ PlaneRefinementReport refine_on_planes(const LidarLog& returns, const Trajectory
     // refined cloud in each further round.
     project_all(association);
     std::uint32_t n_patches = 0;
-    std::vector<std::uint32_t> patch_of = find_patches(world, usable, options, &n_patches);
+    std::vector<std::uint32_t> patch_of =
+        find_patches(world, usable, voxel_frame(), options, &n_patches);
     order.clear();
     for (const std::uint32_t i : usable) {
       if (patch_of[i] != kNoPatch) order.push_back(i);
