@@ -10,6 +10,7 @@
 
 #include "cli/cost_flags.hpp"
 #include "rqecal/calibrate.hpp"
+#include "rqecal/error.hpp"
 #include "rqecal/io.hpp"
 #include "rqecal/plane_refinement.hpp"
 #include "rqecal/pose_correction.hpp"
@@ -96,7 +97,7 @@ int run_study(int argc, char** argv) {
   int correct_poses = -1;
   PoseCorrectionOptions correction;
   std::string oracle = "none";
-  std::string refine = "none";
+  std::string refine = "auto";
   bool refine_from_truth = false;
   PlaneRefinementOptions refinement;
   // The cost model as rqecal calibrate takes it: the same flags and defaults.
@@ -198,9 +199,10 @@ int run_study(int argc, char** argv) {
   app.add_flag("--correction-joint", correction.joint_calibration,
                "Research: free the calibration in the pose correction too (no prior on it)");
   app.add_option("--refine", refine,
-                 "After the search: none, or planes (the joint refinement of the calibration "
-                 "and the trajectory on planar patches, rqecal calibrate --refine)")
-      ->check(CLI::IsMember({"none", "planes"}))
+                 "After the search: none, planes (the joint refinement of the calibration "
+                 "and the trajectory on planar patches), or auto: planes with --smooth-poses, "
+                 "the search's result kept where it cannot refine (as rqecal calibrate --refine)")
+      ->check(CLI::IsMember({"auto", "none", "planes"}))
       ->capture_default_str();
   app.add_option("--refine-flatness", refinement.patch_flatness,
                  "Research: the refinement's patch flatness, m")
@@ -388,29 +390,35 @@ int run_study(int argc, char** argv) {
             scans, poses, cost_options, stages, options, [&] { return make_opencl_backend(grid); },
             correction_rounds, white_rotation, run_correction);
         r = corrected.calibration;
-        if (refine == "planes") {
-          Calibration refine_start = r.result;
-          if (refine_from_truth) {
-            refine_start = log.truth;
-            refine_start.x += 0.01;
-            refine_start.y -= 0.01;
-            refine_start.z += 0.01;
-            refine_start.roll += deg2rad(0.1);
-            refine_start.pitch += deg2rad(0.1);
-            refine_start.yaw += deg2rad(0.1);
-            refine_start.scale *= 1.005;
+        if (refine == "planes" || (refine == "auto" && smooth > 0)) {
+          try {
+            Calibration refine_start = r.result;
+            if (refine_from_truth) {
+              refine_start = log.truth;
+              refine_start.x += 0.01;
+              refine_start.y -= 0.01;
+              refine_start.z += 0.01;
+              refine_start.roll += deg2rad(0.1);
+              refine_start.pitch += deg2rad(0.1);
+              refine_start.yaw += deg2rad(0.1);
+              refine_start.scale *= 1.005;
+            }
+            const PlaneRefinementReport refined = refine_on_planes(
+                raw, log.trajectory(), poses, refine_start, options.free, refinement);
+            const std::array<double, 7> j = signed_errors(r.result, log.truth);
+            std::fprintf(
+                stderr,
+                "searched %s %d: %.3f %.3f %.3f mm %.4f %.4f %.4f deg %.4f e-3; refined on "
+                "%zu patches (%zu of %zu returns) in %.1f s, range noise %.1f mm\n",
+                env.c_str(), seed, j[0], j[1], j[2], j[3], j[4], j[5], j[6], refined.patches,
+                refined.returns_on_patches, refined.returns, refined.seconds,
+                1e3 * refined.range_noise);
+            r.result = refined.result;
+            r.seconds += refined.seconds;
+          } catch (const Error& e) {
+            if (refine == "planes") throw;
+            std::fprintf(stderr, "%s %d: not refined: %s\n", env.c_str(), seed, e.what());
           }
-          const PlaneRefinementReport refined = refine_on_planes(
-              raw, log.trajectory(), poses, refine_start, options.free, refinement);
-          const std::array<double, 7> j = signed_errors(r.result, log.truth);
-          std::fprintf(stderr,
-                       "searched %s %d: %.3f %.3f %.3f mm %.4f %.4f %.4f deg %.4f e-3; refined on "
-                       "%zu patches (%zu of %zu returns) in %.1f s, range noise %.1f mm\n",
-                       env.c_str(), seed, j[0], j[1], j[2], j[3], j[4], j[5], j[6], refined.patches,
-                       refined.returns_on_patches, refined.returns, refined.seconds,
-                       1e3 * refined.range_noise);
-          r.result = refined.result;
-          r.seconds += refined.seconds;
         }
         if (!residual_csv.empty()) {
           const Trajectory truth = noise_free_trajectory();
@@ -519,9 +527,9 @@ int run_study(int argc, char** argv) {
   const std::string stride_note =
       unless(coarse_stride_factor == 1,
              ", coarse strides x" + std::to_string(coarse_stride_factor)) +
-      unless(refine == "none", ", then refined on planes (--refine planes" +
-                                   std::string(refine_from_truth ? ", from near the truth" : "") +
-                                   ")");
+      unless(refine == "none" || (refine == "auto" && !(smooth > 0)),
+             ", then refined on planes (--refine " + refine +
+                 std::string(refine_from_truth ? ", from near the truth" : "") + ")");
   const CostOptions& resolved = study_options;
   const std::string kernel_note =
       !resolved.plane_kernel

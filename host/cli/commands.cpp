@@ -285,7 +285,7 @@ void add_calibrate_command(CLI::App& app) {
   flags->add(cmd);
   struct Args {
     std::string init, estimate = "scale", fix, out, schedule = "auto", correct_poses = "auto";
-    std::string coarse_kernel = "isotropic", refine = "none";
+    std::string coarse_kernel = "isotropic", refine = "auto";
     CalibrateOptions options;
     double max_rotation_deg = 20, step_rotation_deg = 2, time_offset = 0, skin = -1;
     bool quiet = false;
@@ -367,9 +367,9 @@ void add_calibrate_command(CLI::App& app) {
                   "distances across them, the raw poses as measurements; needs --smooth-poses; "
                   "holds the time offset); none keeps the search's result; auto: planes with "
                   "--smooth-poses, keeping the search's result where too few returns lie on "
-                  "planes. Opt-in: on the simulated logs it takes z about 2x nearer the truth and "
-                  "the tilt to a third, but in a cluttered room, where it costs z 3 mm "
-                  "(docs/cost.md, \"Refining on planes\")")
+                  "planes. On the simulated logs it takes z about 2x nearer the truth and the "
+                  "tilt to a third, but in a cluttered room (docs/cost.md, \"Refining on "
+                  "planes\")")
       ->check(CLI::IsMember({"auto", "none", "planes"}))
       ->capture_default_str();
   cmd->add_flag("--quiet", a->quiet, "No progress on stderr");
