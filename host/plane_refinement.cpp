@@ -229,10 +229,11 @@ PlaneRefinementReport refine_on_planes(const LidarLog& returns, const Trajectory
   };
   correct_scan_poses();
   // The voxels' frame: the first scan's pose, so that another world frame gives the same
-  // patches, turned and shifted from it by a generic amount. A surface lying on a voxel face
-  // (a wall in line with the world's axes, a first pose at the origin) would split into two
-  // interleaved halves, each offset by its returns' noise, which the room's walls did
-  // (z 13.3 -> 5.8 mm over four seeds with the grid shifted by 0.19 m).
+  // patches, turned about its z axis and shifted from it by a generic amount. A surface lying
+  // on a voxel face (a wall in line with the world's axes, a first pose at the origin) would
+  // split into two interleaved halves, each offset by its returns' noise, which the room's
+  // walls did (z 13.3 -> 5.8 mm over four seeds with the grid shifted by 0.19 m). Not tilted
+  // further: voxels cutting the forest's trunks obliquely cost its z 3 mm (docs/cost.md).
   const auto voxel_frame = [&] {
     Eigen::Isometry3d frame = Eigen::Isometry3d::Identity();
     for (std::size_t k = 0; k < scan_pose.size(); ++k) {
@@ -242,7 +243,7 @@ PlaneRefinementReport refine_on_planes(const LidarLog& returns, const Trajectory
       break;
     }
     Eigen::Isometry3d generic = Eigen::Isometry3d::Identity();
-    generic.linear() = exp_so3(Eigen::Vector3d(0.21, 0.13, 0.29));
+    generic.linear() = exp_so3(Eigen::Vector3d(0, 0, 0.29));
     generic.translation() = Eigen::Vector3d(0.37, 0.23, 0.11);
     return frame * generic;
   };
@@ -510,8 +511,9 @@ PlaneRefinementReport refine_on_planes(const LidarLog& returns, const Trajectory
         solve.g = solve.llt.matrixL().solve(gp);
         normal.subtract(solve.columns, solve.C);
         const Eigen::VectorXd Ctg = solve.C.transpose() * solve.g;
-        for (std::size_t a = 0; a < cols; ++a)
+        for (std::size_t a = 0; a < cols; ++a) {
           g[solve.columns[a]] -= Ctg[static_cast<Eigen::Index>(a)];
+        }
       }
 
       // The nodes' prior: the raw poses (H, b) and the smoothness of the correction.
