@@ -52,7 +52,7 @@ class ReducedNormalEquations {
   std::vector<double> band_;  // A(i, i + d) at i * kBand + d, node columns
   // A over node rows and global columns, a row's together.
   Eigen::Matrix<double, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor> cross_;
-  Eigen::MatrixXd corner_;    // A over the global columns
+  Eigen::MatrixXd corner_;  // A over the global columns
   std::vector<Patch> patches_;
 };
 

@@ -28,7 +28,8 @@ struct PlaneRefinementOptions {
   double node_spacing = 0.05;  // s; 0.25 s leaves tilt between nodes that moves far returns
   // The smoothness prior: each node's second difference weighs as this many raw poses.
   double smoothness = 1e3;
-  // Patches: voxels of patch_size m, halved up to patch_levels - 1 times until their returns
+  // Patches: voxels of patch_size m (aligned with the first scan's pose, turned and shifted from
+  // it by a fixed generic amount), halved up to patch_levels - 1 times until their returns
   // (ranges smoothed over +-association_half_angle) are planar: the smallest principal std at
   // most patch_flatness and the middle one at least that (a patch, not a line).
   double patch_size = 1.0;
