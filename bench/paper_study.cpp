@@ -18,6 +18,7 @@
 
 using namespace rqecal;
 using rqecal::cli::format_g;
+using rqecal::cli::refines_on_planes;
 
 namespace {
 
@@ -390,7 +391,7 @@ int run_study(int argc, char** argv) {
             scans, poses, cost_options, stages, options, [&] { return make_opencl_backend(grid); },
             correction_rounds, white_rotation, run_correction);
         r = corrected.calibration;
-        if (refine == "planes" || (refine == "auto" && smooth > 0)) {
+        if (refines_on_planes(refine, smooth)) {
           try {
             Calibration refine_start = r.result;
             if (refine_from_truth) {
@@ -527,7 +528,7 @@ int run_study(int argc, char** argv) {
   const std::string stride_note =
       unless(coarse_stride_factor == 1,
              ", coarse strides x" + std::to_string(coarse_stride_factor)) +
-      unless(refine == "none" || (refine == "auto" && !(smooth > 0)),
+      unless(!refines_on_planes(refine, smooth),
              ", then refined on planes (--refine " + refine +
                  std::string(refine_from_truth ? ", from near the truth" : "") + ")");
   const CostOptions& resolved = study_options;

@@ -62,13 +62,7 @@ void ReducedNormalEquations::add_outer(const std::uint32_t* col, const double* J
     for (int b = nodes; b < m; ++b) globals[col[b] - node_columns_] += wa * J[b];
   }
   for (int a = nodes; a < m; ++a) {
-    const double wa = w * J[a];
-    const auto i = static_cast<Eigen::Index>(col[a] - node_columns_);
-    for (int b = a; b < m; ++b) {
-      const auto j = static_cast<Eigen::Index>(col[b] - node_columns_);
-      corner_(i, j) += wa * J[b];
-      if (i != j) corner_(j, i) += wa * J[b];
-    }
+    for (int b = a; b < m; ++b) add(col[a], col[b], w * J[a] * J[b]);
   }
 }
 

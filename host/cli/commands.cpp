@@ -448,7 +448,7 @@ void add_calibrate_command(CLI::App& app) {
         correction_rounds, white_rotation, PoseCorrectionOptions{});
     const CalibrationReport& r = corrected.calibration;
     Calibration result = r.result;
-    const bool refine = a->refine == "planes" || (a->refine == "auto" && flags->smooth_poses > 0);
+    const bool refine = refines_on_planes(a->refine, flags->smooth_poses);
     json refinement = {{"method", refine ? "planes" : "none"}, {"requested", a->refine}};
     std::optional<PlaneRefinementReport> refined_report;
     if (refine) {

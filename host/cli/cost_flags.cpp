@@ -23,6 +23,10 @@ std::string format_g(double v) {
   return text;
 }
 
+bool refines_on_planes(const std::string& mode, double smooth_poses) {
+  return mode == "planes" || (mode == "auto" && smooth_poses > 0);
+}
+
 namespace {
 
 // A flag's value: a finite number of at least `low` (or "auto").

@@ -14,6 +14,9 @@ namespace rqecal::cli {
 bool parse_finite(const std::string& text, double* value);
 // `v` as printf's %g writes it, for help and notes.
 std::string format_g(double v);
+// Whether --refine `mode` refines on planes: planes, or auto where the poses are smoothed
+// (`smooth_poses` > 0 s).
+bool refines_on_planes(const std::string& mode, double smooth_poses);
 
 struct CostModelFlags {
   std::string cost, cutoff = "auto", kernel = "auto", precision = "double",
