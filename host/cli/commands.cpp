@@ -157,17 +157,20 @@ struct CostFlags : CostModelFlags {
   }
 
   // The scans as the cost sees them: ranges smoothed, then thinned; *stride_used (when given)
-  // is the thinning applied. The flags are checked before the file is read.
-  LidarLog load_lidar(std::size_t* stride_used = nullptr) const {
+  // is the thinning applied, *raw (when given) the scans as read. The flags are checked before
+  // the file is read.
+  LidarLog load_lidar(std::size_t* stride_used = nullptr, LidarLog* raw = nullptr) const {
     if (smooth_ranges_deg < 0) throw Error("--smooth-ranges-deg must not be negative");
     const std::size_t fixed_stride = thin_stride_flag();
-    const LidarLog log = load_scans(scans);
+    LidarLog log = load_scans(scans);
     const std::size_t stride =
         fixed_stride > 0
             ? fixed_stride
             : std::max<std::size_t>(1, (log.num_points() + kAutoThinPoints - 1) / kAutoThinPoints);
     if (stride_used) *stride_used = stride;
-    return log.prepared(deg2rad(smooth_ranges_deg), stride);
+    LidarLog prepared = log.prepared(deg2rad(smooth_ranges_deg), stride);
+    if (raw) *raw = std::move(log);
+    return prepared;
   }
   static constexpr std::size_t kAutoThinPoints = 300000;
 
@@ -184,8 +187,9 @@ struct CostFlags : CostModelFlags {
   // The poses as the cost sees them (smoothed with --smooth-poses), and the cost options for
   // them: --plane-normal-radius auto reads the white rotation noise that smoothing took away,
   // *white_rotation when given (rad, 0 without smoothing). The flags are checked before the file
-  // is read.
-  Trajectory load_poses(CostOptions* options, double* white_rotation = nullptr) const {
+  // is read. *raw (when given) is the poses as read.
+  Trajectory load_poses(CostOptions* options, double* white_rotation = nullptr,
+                        Trajectory* raw = nullptr) const {
     cost_options();
     if (smooth_poses < 0) throw Error("--smooth-poses must not be negative");
     Trajectory trajectory = load_tum_poses(poses);
@@ -193,7 +197,10 @@ struct CostFlags : CostModelFlags {
     if (smooth_poses > 0) {
       Trajectory smoothed = smooth_trajectory(trajectory, smooth_poses);
       white = white_rotation_noise(trajectory, smoothed);
+      if (raw) *raw = std::move(trajectory);
       trajectory = std::move(smoothed);
+    } else if (raw) {
+      *raw = trajectory;
     }
     *options = cost_options(white);
     if (white_rotation) *white_rotation = white;
@@ -422,9 +429,14 @@ void add_calibrate_command(CLI::App& app) {
     }
     CostOptions cost_options;
     double white_rotation = 0;
-    const Trajectory trajectory = flags->load_poses(&cost_options, &white_rotation);
+    // The refinement reads the returns and poses as recorded.
+    const bool refine = refines_on_planes(a->refine, flags->smooth_poses);
+    Trajectory raw_trajectory;
+    LidarLog raw_log;
+    const Trajectory trajectory =
+        flags->load_poses(&cost_options, &white_rotation, refine ? &raw_trajectory : nullptr);
     std::size_t thin_used = 1;
-    const LidarLog log = flags->load_lidar(&thin_used);
+    const LidarLog log = flags->load_lidar(&thin_used, refine ? &raw_log : nullptr);
     if (!a->quiet) {
       options.progress = [](const CalibrationProgress& p) {
         if (p.evaluation % 20 == 0) {
@@ -448,13 +460,12 @@ void add_calibrate_command(CLI::App& app) {
         correction_rounds, white_rotation, PoseCorrectionOptions{});
     const CalibrationReport& r = corrected.calibration;
     Calibration result = r.result;
-    const bool refine = refines_on_planes(a->refine, flags->smooth_poses);
     json refinement = {{"method", refine ? "planes" : "none"}, {"requested", a->refine}};
     std::optional<PlaneRefinementReport> refined_report;
     if (refine) {
       try {
-        refined_report = refine_on_planes(load_scans(flags->scans), load_tum_poses(flags->poses),
-                                          trajectory, r.result, options.free);
+        refined_report =
+            refine_on_planes(raw_log, raw_trajectory, trajectory, r.result, options.free);
       } catch (const Error& e) {
         if (a->refine == "planes") throw;
         refinement["method"] = "none";
