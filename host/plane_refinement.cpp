@@ -7,6 +7,7 @@
 #include <cmath>
 #include <cstdint>
 
+#include "parallel.hpp"
 #include "reduced_normal_equations.hpp"
 #include "rqecal/error.hpp"
 
@@ -24,6 +25,8 @@ bool PlaneRefinementOptions::IsValid(std::string* why) const {
   if (patch_min_points < 4) return fail("patch_min_points must be at least 4");
   if (!(patch_flatness > 0)) return fail("patch_flatness must be positive");
   if (!(association_half_angle > 0)) return fail("association_half_angle must be positive");
+  if (voxel_grids < 1) return fail("voxel_grids must be at least 1");
+  if (first_voxel_grid < 0) return fail("first_voxel_grid must not be negative");
   if (iterations < 1) return fail("iterations must be at least 1");
   if (association_rounds < 1) return fail("association_rounds must be at least 1");
   if (max_nodes < 2) return fail("max_nodes must be at least 2");
@@ -234,7 +237,7 @@ PlaneRefinementReport refine_on_planes(const LidarLog& returns, const Trajectory
   // split into two interleaved halves, each offset by its returns' noise, which the room's
   // walls did (z 13.3 -> 5.8 mm over four seeds with the grid shifted by 0.19 m). Not tilted
   // further: voxels cutting the forest's trunks obliquely cost its z 3 mm (docs/cost.md).
-  const auto voxel_frame = [&] {
+  const auto voxel_frame = [&](int grid) {
     Eigen::Isometry3d frame = Eigen::Isometry3d::Identity();
     for (std::size_t k = 0; k < scan_pose.size(); ++k) {
       if (!scan_pose[k].valid) continue;
@@ -242,9 +245,13 @@ PlaneRefinementReport refine_on_planes(const LidarLog& returns, const Trajectory
       frame.translation() = calib.scale * t_k[k];
       break;
     }
+    // Further grids step by irrational fractions of the voxel's symmetry (a quarter turn, a
+    // voxel), so that no two share faces.
+    const double j = grid;
     Eigen::Isometry3d generic = Eigen::Isometry3d::Identity();
-    generic.linear() = exp_so3(Eigen::Vector3d(0, 0, 0.29));
-    generic.translation() = Eigen::Vector3d(0.37, 0.23, 0.11);
+    generic.linear() = exp_so3(Eigen::Vector3d(0, 0, 0.29 + j * 0.618034 * M_PI / 2));
+    generic.translation() = Eigen::Vector3d(0.37, 0.23, 0.11) +
+                            j * options.patch_size * Eigen::Vector3d(0.618034, 0.414214, 0.732051);
     return frame * generic;
   };
   std::vector<Eigen::Vector3d> world(returns.num_points(), Eigen::Vector3d::Zero());
@@ -278,36 +285,50 @@ PlaneRefinementReport refine_on_planes(const LidarLog& returns, const Trajectory
                               report.rotation_noise, report.rotation_noise, report.rotation_noise};
 
   std::vector<std::uint32_t> order;  // the returns on patches, patch by patch
+  std::vector<std::uint32_t> entry_patch;  // order's patches
   std::vector<std::size_t> patch_begin;
   std::vector<Plane> planes;
   std::vector<double> residual, across, magnitude;
   std::vector<char> active;
   std::vector<PatchSolve> solves;
-  ReducedNormalEquations normal(n_nodes, n_cal);
-  Eigen::VectorXd g(n_x);
-  std::vector<int> local(n_x, -1);
-  std::vector<Eigen::Vector3d> B;
+  // The patches' terms in two parts, each accumulated on its own (on two threads for large
+  // logs) and then added, part 0's first: the same bits on one thread or two.
+  ReducedNormalEquations normal(n_nodes, n_cal), normal_part(n_nodes, n_cal);
+  Eigen::VectorXd g(n_x), g_part(n_x);
+  std::vector<int> local[2] = {std::vector<int>(n_x, -1), std::vector<int>(n_x, -1)};
+  std::vector<Eigen::Vector3d> B[2];
   for (int round = 0; round < options.association_rounds; ++round) {
     // Patches found on the smoothed ranges, then fitted to the raw ones; found again on the
     // refined cloud in each further round.
     project_all(association);
+    // Each return on its patch in each of voxel_grids grids, weighed 1 / voxel_grids in each:
+    // one grid's association flips whole patches with small changes of the start.
     std::uint32_t n_patches = 0;
-    std::vector<std::uint32_t> patch_of =
-        find_patches(world, usable, voxel_frame(), options, &n_patches);
     order.clear();
-    for (const std::uint32_t i : usable) {
-      if (patch_of[i] != kNoPatch) order.push_back(i);
+    entry_patch.clear();
+    for (int grid = 0; grid < options.voxel_grids; ++grid) {
+      std::uint32_t grid_patches = 0;
+      const std::vector<std::uint32_t> patch_of = find_patches(
+          world, usable, voxel_frame(options.first_voxel_grid + grid), options, &grid_patches);
+      const std::size_t first = order.size();
+      for (const std::uint32_t i : usable) {
+        if (patch_of[i] != kNoPatch) order.push_back(i);
+      }
+      std::stable_sort(order.begin() + static_cast<std::ptrdiff_t>(first), order.end(),
+                       [&](std::uint32_t a, std::uint32_t b) { return patch_of[a] < patch_of[b]; });
+      for (std::size_t k = first; k < order.size(); ++k) {
+        entry_patch.push_back(n_patches + patch_of[order[k]]);
+      }
+      n_patches += grid_patches;
     }
-    std::stable_sort(order.begin(), order.end(),
-                     [&](std::uint32_t a, std::uint32_t b) { return patch_of[a] < patch_of[b]; });
-    report.returns_on_patches = order.size();
+    report.returns_on_patches = order.size() / static_cast<std::size_t>(options.voxel_grids);
     report.patches = n_patches;
-    if (order.size() < 100) {
-      throw Error("plane refinement: " + std::to_string(order.size()) +
+    if (report.returns_on_patches < 100) {
+      throw Error("plane refinement: " + std::to_string(report.returns_on_patches) +
                   " returns on planar patches, too few to refine on");
     }
     patch_begin.assign(n_patches + 1, 0);
-    for (const std::uint32_t i : order) ++patch_begin[patch_of[i] + 1];
+    for (const std::uint32_t P : entry_patch) ++patch_begin[P + 1];
     for (std::uint32_t P = 0; P < n_patches; ++P) patch_begin[P + 1] += patch_begin[P];
     project_all(returns);
     planes.resize(n_patches);
@@ -320,9 +341,15 @@ PlaneRefinementReport refine_on_planes(const LidarLog& returns, const Trajectory
     magnitude.resize(order.size());
     active.assign(order.size(), 1);
     solves.resize(n_patches);
+    // The two parts split the returns on patches in half, at a patch's start.
+    std::uint32_t split = 0;
+    while (split < n_patches && patch_begin[split] < order.size() / 2) ++split;
+    const bool parallel = order.size() >= kParallelPoints;
     for (int iteration = 0;; ++iteration) {
       normal.clear();
+      normal_part.clear();
       g.setZero();
+      g_part.setZero();
       const double s = calib.scale;
       const Eigen::Matrix3d Rx = rotation_from_rpy(calib.roll, 0, 0);
       const Eigen::Matrix3d Ry = rotation_from_rpy(0, calib.pitch, 0);
@@ -333,18 +360,20 @@ PlaneRefinementReport refine_on_planes(const LidarLog& returns, const Trajectory
                                      skew(Eigen::Vector3d::UnitZ()) * R_CL};
       // Returns far off their patch (another surface in the voxel, a mixed edge) are left out of
       // this step: beyond kGate robust stds (1.4826 median |r|) of all residuals.
-      for (std::uint32_t P = 0; P < n_patches; ++P) {
-        const Eigen::Vector3d& n = planes[P].normal;
-        for (std::size_t k = patch_begin[P]; k < patch_begin[P + 1]; ++k) {
-          const std::uint32_t i = order[k];
-          const Eigen::Matrix3d& R = R_k[scan_of[i]];
-          const Eigen::Vector3d& p_L = returns.points_L[i];
-          residual[k] =
-              n.dot(s * t_k[scan_of[i]] + R * (R_CL * p_L + calib.t_C_L()) - planes[P].centre);
-          across[k] = n.dot(R * (R_CL * p_L.normalized()));
-          magnitude[k] = std::abs(residual[k]);
+      in_two_halves(n_patches, parallel, [&](std::size_t P_begin, std::size_t P_end) {
+        for (std::size_t P = P_begin; P < P_end; ++P) {
+          const Eigen::Vector3d& n = planes[P].normal;
+          for (std::size_t k = patch_begin[P]; k < patch_begin[P + 1]; ++k) {
+            const std::uint32_t i = order[k];
+            const Eigen::Matrix3d& R = R_k[scan_of[i]];
+            const Eigen::Vector3d& p_L = returns.points_L[i];
+            residual[k] =
+                n.dot(s * t_k[scan_of[i]] + R * (R_CL * p_L + calib.t_C_L()) - planes[P].centre);
+            across[k] = n.dot(R * (R_CL * p_L.normalized()));
+            magnitude[k] = std::abs(residual[k]);
+          }
         }
-      }
+      });
       const auto middle = magnitude.begin() + static_cast<std::ptrdiff_t>(magnitude.size() / 2);
       std::nth_element(magnitude.begin(), middle, magnitude.end());
       const double gate = kGate * 1.4826 * *middle;
@@ -404,7 +433,7 @@ PlaneRefinementReport refine_on_planes(const LidarLog& returns, const Trajectory
       for (std::size_t k = 1; k + 1 < order.size(); ++k) {
         const std::uint32_t i = order[k];
         if (order[k - 1] + 1 != i || order[k + 1] != i + 1 || !active[k - 1] || !active[k] ||
-            !active[k + 1] || patch_of[order[k - 1]] != patch_of[order[k + 1]] ||
+            !active[k + 1] || entry_patch[k - 1] != entry_patch[k + 1] ||
             scan_of[order[k - 1]] != scan_of[order[k + 1]]) {
           continue;
         }
@@ -414,7 +443,7 @@ PlaneRefinementReport refine_on_planes(const LidarLog& returns, const Trajectory
                   across[k + 1] * across[k + 1];
       }
       const double sigma_estimate = g2_sum > 0 ? std::sqrt(d2_sum / g2_sum) : 0.0;
-      report.returns_gated = order.size() - kept;
+      report.returns_gated = (order.size() - kept) / static_cast<std::size_t>(options.voxel_grids);
       report.rms_residual.push_back(
           std::sqrt(sum_r2 / static_cast<double>(std::max<std::size_t>(kept, 1))));
       if (iteration == options.iterations) {
@@ -423,98 +452,109 @@ PlaneRefinementReport refine_on_planes(const LidarLog& returns, const Trajectory
       }
       report.range_noise = std::max(1e-4, sigma_estimate);
       const double sigma2 = report.range_noise * report.range_noise;
-      const double w = 1 / sigma2;
-      constexpr int kMaxColumns = 12 + kCalParams;
-      std::array<std::uint32_t, kMaxColumns> col{};
-      std::array<double, kMaxColumns> J{}, G{};
-      for (std::uint32_t P = 0; P < n_patches; ++P) {
-        const Eigen::Vector3d& n = planes[P].normal;
-        Eigen::Vector3d u1, u2;
-        tangent_basis(n, &u1, &u2);
-        Eigen::Matrix3d A = Eigen::Matrix3d::Zero();
-        Eigen::Vector3d gp = Eigen::Vector3d::Zero();
-        PatchSolve& solve = solves[P];
-        solve.columns.clear();
-        B.clear();
-        for (std::size_t k = patch_begin[P]; k < patch_begin[P + 1]; ++k) {
-          if (!active[k]) continue;
-          const std::uint32_t i = order[k];
-          const std::uint32_t scan = scan_of[i];
-          const ScanPose& sp = scan_pose[scan];
-          const Eigen::Matrix3d& R = R_k[scan];
-          const Eigen::Vector3d& p_L = returns.points_L[i];
-          const Eigen::Vector3d u_L = p_L.normalized();
-          const Eigen::Vector3d Rq = R * (R_CL * p_L + calib.t_C_L());
-          const Eigen::Vector3d rel = s * t_k[scan] + Rq - planes[P].centre;
-          const double r = residual[k];  // n . rel, from the gate's pass
-          const Eigen::Vector3d beam = R * (R_CL * u_L);
-          const double gb = across[k];  // n . beam: the range noise's share across the patch
-          int m = 0;
-          const Eigen::Vector3d rot = Rq.cross(n), rot_g = beam.cross(n);
-          for (int side = 0; side < 2; ++side) {
-            const double hat = side == 0 ? 1 - sp.weight : sp.weight;
-            const std::size_t node = sp.node + static_cast<std::size_t>(side);
-            for (int c = 0; c < 3; ++c) {
-              col[m] = static_cast<std::uint32_t>(6 * node + c);
-              J[m] = hat * s * n[c];
-              G[m++] = 0;
+      const double w = 1 / (sigma2 * options.voxel_grids);
+      const auto accumulate = [&](std::size_t part) {
+        ReducedNormalEquations& normal_here = part == 0 ? normal : normal_part;
+        Eigen::VectorXd& g_here = part == 0 ? g : g_part;
+        std::vector<int>& local_here = local[part];
+        std::vector<Eigen::Vector3d>& B_here = B[part];
+        constexpr int kMaxColumns = 12 + kCalParams;
+        std::array<std::uint32_t, kMaxColumns> col{};
+        std::array<double, kMaxColumns> J{}, G{};
+        for (std::uint32_t P = part == 0 ? 0 : split; P < (part == 0 ? split : n_patches); ++P) {
+          const Eigen::Vector3d& n = planes[P].normal;
+          Eigen::Vector3d u1, u2;
+          tangent_basis(n, &u1, &u2);
+          Eigen::Matrix3d A = Eigen::Matrix3d::Zero();
+          Eigen::Vector3d gp = Eigen::Vector3d::Zero();
+          PatchSolve& solve = solves[P];
+          solve.columns.clear();
+          B_here.clear();
+          for (std::size_t k = patch_begin[P]; k < patch_begin[P + 1]; ++k) {
+            if (!active[k]) continue;
+            const std::uint32_t i = order[k];
+            const std::uint32_t scan = scan_of[i];
+            const ScanPose& sp = scan_pose[scan];
+            const Eigen::Matrix3d& R = R_k[scan];
+            const Eigen::Vector3d& p_L = returns.points_L[i];
+            const Eigen::Vector3d u_L = p_L.normalized();
+            const Eigen::Vector3d Rq = R * (R_CL * p_L + calib.t_C_L());
+            const Eigen::Vector3d rel = s * t_k[scan] + Rq - planes[P].centre;
+            const double r = residual[k];  // n . rel, from the gate's pass
+            const Eigen::Vector3d beam = R * (R_CL * u_L);
+            const double gb = across[k];  // n . beam: the range noise's share across the patch
+            int m = 0;
+            const Eigen::Vector3d rot = Rq.cross(n), rot_g = beam.cross(n);
+            for (int side = 0; side < 2; ++side) {
+              const double hat = side == 0 ? 1 - sp.weight : sp.weight;
+              const std::size_t node = sp.node + static_cast<std::size_t>(side);
+              for (int c = 0; c < 3; ++c) {
+                col[m] = static_cast<std::uint32_t>(6 * node + c);
+                J[m] = hat * s * n[c];
+                G[m++] = 0;
+              }
+              for (int c = 0; c < 3; ++c) {
+                col[m] = static_cast<std::uint32_t>(6 * node + 3 + c);
+                J[m] = hat * rot[c];
+                G[m++] = hat * rot_g[c];
+              }
             }
-            for (int c = 0; c < 3; ++c) {
-              col[m] = static_cast<std::uint32_t>(6 * node + 3 + c);
-              J[m] = hat * rot[c];
-              G[m++] = hat * rot_g[c];
+            const Eigen::Vector3d n_R = R.transpose() * n;
+            for (int j = 0; j < kCalParams; ++j) {
+              if (slot[j] < 0) continue;
+              col[m] = static_cast<std::uint32_t>(6 * n_nodes + slot[j]);
+              if (j < 3) {
+                J[m] = n_R[j];
+                G[m] = 0;
+              } else if (j < 6) {
+                J[m] = n_R.dot(dR[j - 3] * p_L);
+                G[m] = n_R.dot(dR[j - 3] * u_L);
+              } else {
+                J[m] = n.dot(t_k[scan]);
+                G[m] = 0;
+              }
+              ++m;
             }
+            const Eigen::Vector3d Jp(-1, u1.dot(rel), u2.dot(rel));
+            const Eigen::Vector3d Gp(0, u1.dot(beam), u2.dot(beam));
+            normal_here.add_outer(col.data(), J.data(), m, w);
+            for (int a = 0; a < m; ++a) {
+              const double wa = w * J[a];
+              g_here[col[a]] += -wa * r + sigma2 * w * gb * G[a];
+              int& l = local_here[col[a]];
+              if (l < 0) {
+                l = static_cast<int>(solve.columns.size());
+                solve.columns.push_back(col[a]);
+                B_here.push_back(Eigen::Vector3d::Zero());
+              }
+              B_here[static_cast<std::size_t>(l)] += wa * Jp;
+            }
+            A += w * Jp * Jp.transpose();
+            gp += -w * r * Jp + sigma2 * w * gb * Gp;
           }
-          const Eigen::Vector3d n_R = R.transpose() * n;
-          for (int j = 0; j < kCalParams; ++j) {
-            if (slot[j] < 0) continue;
-            col[m] = static_cast<std::uint32_t>(6 * n_nodes + slot[j]);
-            if (j < 3) {
-              J[m] = n_R[j];
-              G[m] = 0;
-            } else if (j < 6) {
-              J[m] = n_R.dot(dR[j - 3] * p_L);
-              G[m] = n_R.dot(dR[j - 3] * u_L);
-            } else {
-              J[m] = n.dot(t_k[scan]);
-              G[m] = 0;
-            }
-            ++m;
+          // The patch eliminated: S -= B^T A^-1 B, g -= B^T A^-1 gp.
+          A.diagonal().array() += 1e-12 * A.trace() + 1e-30;
+          solve.llt.compute(A);
+          const std::size_t cols = solve.columns.size();
+          solve.C.resize(3, static_cast<Eigen::Index>(cols));
+          for (std::size_t c = 0; c < cols; ++c) {
+            solve.C.col(static_cast<Eigen::Index>(c)) = B_here[c];
+            local_here[solve.columns[c]] = -1;
           }
-          const Eigen::Vector3d Jp(-1, u1.dot(rel), u2.dot(rel));
-          const Eigen::Vector3d Gp(0, u1.dot(beam), u2.dot(beam));
-          normal.add_outer(col.data(), J.data(), m, w);
-          for (int a = 0; a < m; ++a) {
-            const double wa = w * J[a];
-            g[col[a]] += -wa * r + sigma2 * w * gb * G[a];
-            int& l = local[col[a]];
-            if (l < 0) {
-              l = static_cast<int>(solve.columns.size());
-              solve.columns.push_back(col[a]);
-              B.push_back(Eigen::Vector3d::Zero());
-            }
-            B[static_cast<std::size_t>(l)] += wa * Jp;
+          solve.llt.matrixL().solveInPlace(solve.C);
+          solve.g = solve.llt.matrixL().solve(gp);
+          normal_here.subtract(solve.columns, solve.C);
+          const Eigen::VectorXd Ctg = solve.C.transpose() * solve.g;
+          for (std::size_t a = 0; a < cols; ++a) {
+            g_here[solve.columns[a]] -= Ctg[static_cast<Eigen::Index>(a)];
           }
-          A += w * Jp * Jp.transpose();
-          gp += -w * r * Jp + sigma2 * w * gb * Gp;
         }
-        // The patch eliminated: S -= B^T A^-1 B, g -= B^T A^-1 gp.
-        A.diagonal().array() += 1e-12 * A.trace() + 1e-30;
-        solve.llt.compute(A);
-        const std::size_t cols = solve.columns.size();
-        solve.C.resize(3, static_cast<Eigen::Index>(cols));
-        for (std::size_t c = 0; c < cols; ++c) {
-          solve.C.col(static_cast<Eigen::Index>(c)) = B[c];
-          local[solve.columns[c]] = -1;
-        }
-        solve.llt.matrixL().solveInPlace(solve.C);
-        solve.g = solve.llt.matrixL().solve(gp);
-        normal.subtract(solve.columns, solve.C);
-        const Eigen::VectorXd Ctg = solve.C.transpose() * solve.g;
-        for (std::size_t a = 0; a < cols; ++a) {
-          g[solve.columns[a]] -= Ctg[static_cast<Eigen::Index>(a)];
-        }
-      }
+      };
+      in_indexed_halves(2, parallel, [&](int, std::size_t begin, std::size_t end) {
+        for (std::size_t part = begin; part < end; ++part) accumulate(part);
+      });
+      normal.add(normal_part);
+      g += g_part;
 
       // The nodes' prior: the raw poses (H, b) and the smoothness of the correction.
       for (int c = 0; c < 6; ++c) {

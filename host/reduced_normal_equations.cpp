@@ -66,6 +66,16 @@ void ReducedNormalEquations::add_outer(const std::uint32_t* col, const double* J
   }
 }
 
+void ReducedNormalEquations::add(const ReducedNormalEquations& other) {
+  if (other.node_columns_ != node_columns_ || other.globals_ != globals_) {
+    throw Error("ReducedNormalEquations: adding a system of another size");
+  }
+  for (std::size_t k = 0; k < band_.size(); ++k) band_[k] += other.band_[k];
+  cross_ += other.cross_;
+  corner_ += other.corner_;
+  patches_.insert(patches_.end(), other.patches_.begin(), other.patches_.end());
+}
+
 void ReducedNormalEquations::subtract(const std::vector<std::uint32_t>& columns,
                                       const Eigen::Matrix<double, 3, Eigen::Dynamic>& C) {
   std::uint32_t lo = UINT32_MAX, hi = 0;

@@ -28,6 +28,9 @@ class ReducedNormalEquations {
   void add(std::size_t i, std::size_t j, double value);
   // A += w J J^T over the ascending columns col[0 .. m).
   void add_outer(const std::uint32_t* col, const double* J, int m, double w);
+  // A += other's A, and other's patches after these (referenced as by subtract): the sum of
+  // parts accumulated apart. The sizes must match.
+  void add(const ReducedNormalEquations& other);
   // S -= C^T C over `columns` (C: 3 x columns.size()); both are referenced until clear().
   void subtract(const std::vector<std::uint32_t>& columns,
                 const Eigen::Matrix<double, 3, Eigen::Dynamic>& C);

@@ -112,6 +112,17 @@ TEST(ReducedNormalEquations, StandForTheDenseMatrix) {
   EXPECT_LE((S - problem.S).cwiseAbs().maxCoeff(), 1e-9 * problem.S.cwiseAbs().maxCoeff());
 }
 
+TEST(ReducedNormalEquations, AddPartsAccumulatedApart) {
+  ReducedNormalEquations whole(40, 7), part(40, 7);
+  const Problem first = build(40, 7, &whole);
+  const Problem second = build(40, 7, &part);  // the same terms again: S twice
+  whole.add(part);
+  const Eigen::MatrixXd S = whole.dense();
+  EXPECT_LE((S - 2 * first.S).cwiseAbs().maxCoeff(), 1e-9 * first.S.cwiseAbs().maxCoeff());
+  ReducedNormalEquations other(39, 7);
+  EXPECT_THROW(whole.add(other), Error);
+}
+
 TEST(ReducedNormalEquations, SolveAsADenseCholesky) {
   for (const double ridge : {0.0, 1e-6}) {
     ReducedNormalEquations normal(40, 7);

@@ -37,6 +37,10 @@ struct PlaneRefinementOptions {
   std::size_t patch_min_points = 30;
   double patch_flatness = 0.04;  // m
   double association_half_angle = deg2rad(4);
+  // Grids of voxels, each placed apart from the others; each return lies on a patch of each,
+  // weighed 1 / voxel_grids. first_voxel_grid picks the placements (research).
+  int voxel_grids = 1;
+  int first_voxel_grid = 0;
   int iterations = 3;  // Gauss-Newton steps per association round
   // The patches are found again on the refined cloud this many times less one: a start a few
   // tenths of a degree off blurs the cloud the first patches are found on.
