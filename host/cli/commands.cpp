@@ -294,6 +294,7 @@ void add_calibrate_command(CLI::App& app) {
     std::string init, estimate = "scale", fix, out, schedule = "auto", correct_poses = "auto";
     std::string coarse_kernel = "isotropic", refine = "auto";
     CalibrateOptions options;
+    PlaneRefinementOptions refinement;
     double max_rotation_deg = 20, step_rotation_deg = 2, time_offset = 0, skin = -1;
     bool quiet = false;
   };
@@ -375,9 +376,14 @@ void add_calibrate_command(CLI::App& app) {
                   "holds the time offset); none keeps the search's result; auto: planes with "
                   "--smooth-poses, keeping the search's result where too few returns lie on "
                   "planes. On the simulated logs it takes z about 2x nearer the truth and the "
-                  "tilt to a third, but in a cluttered room (docs/cost.md, \"Refining on "
-                  "planes\")")
+                  "tilt to a third (docs/cost.md, \"Refining on planes\")")
       ->check(CLI::IsMember({"auto", "none", "planes"}))
+      ->capture_default_str();
+  cmd->add_option("--refine-grids", a->refinement.voxel_grids,
+                  "The refinement's voxel grids, placed apart: each return lies on a patch of "
+                  "each, weighed equally. More grids average out where the voxels fall; the "
+                  "refinement's time grows with them")
+      ->check(CLI::Range(1, 16))
       ->capture_default_str();
   cmd->add_flag("--quiet", a->quiet, "No progress on stderr");
   cmd->callback([=] {
@@ -464,8 +470,8 @@ void add_calibrate_command(CLI::App& app) {
     std::optional<PlaneRefinementReport> refined_report;
     if (refine) {
       try {
-        refined_report =
-            refine_on_planes(raw_log, raw_trajectory, trajectory, r.result, options.free);
+        refined_report = refine_on_planes(raw_log, raw_trajectory, trajectory, r.result,
+                                          options.free, a->refinement);
       } catch (const Error& e) {
         if (a->refine == "planes") throw;
         refinement["method"] = "none";
