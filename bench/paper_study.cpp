@@ -223,6 +223,14 @@ int run_study(int argc, char** argv) {
   app.add_flag("--refine-from-truth", refine_from_truth,
                "Research: start the refinement 1 cm / 0.1 deg / 0.5 % from the truth, not at "
                "the search's result");
+  app.add_option("--refine-grids", refinement.voxel_grids,
+                 "Research: the refinement's voxel grids, each return on a patch of each")
+      ->check(CLI::PositiveNumber)
+      ->capture_default_str();
+  app.add_option("--refine-first-grid", refinement.first_voxel_grid,
+                 "Research: the refinement's first voxel grid placement")
+      ->check(CLI::NonNegativeNumber)
+      ->capture_default_str();
   app.add_option("--refine-smoothness", refinement.smoothness,
                  "Research: the refinement's smoothness weight, in raw poses")
       ->capture_default_str();
