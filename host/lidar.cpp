@@ -31,6 +31,54 @@ void LidarLog::add(double stamp, const std::vector<Eigen::Vector3d>& points) {
   scan_begin.push_back(points_L.size());
 }
 
+namespace {
+
+// smoothed_ranges for the returns of `scan` of `in`, written to `out`; `range` and `angle` are
+// scratch.
+void smooth_scan_ranges(const LidarLog& in, std::size_t scan, double half_angle, double max_jump,
+                        std::vector<double>* range, std::vector<double>* angle, LidarLog* out) {
+  const std::size_t begin = in.scan_begin[scan], end = in.scan_begin[scan + 1];
+  const std::size_t n = end - begin;
+  std::vector<double>& r = *range;
+  std::vector<double>& a = *angle;
+  r.resize(n);
+  a.resize(n);
+  for (std::size_t i = begin; i < end; ++i) {
+    r[i - begin] = in.points_L[i].norm();
+    a[i - begin] = std::atan2(in.points_L[i].y(), in.points_L[i].x());
+  }
+  for (std::size_t i = 0; i < n; ++i) {
+    if (!(r[i] > 0)) continue;
+    // Normal equations of r = c0 + c1 u + c2 u^2, u = angle - angle_i; returns stay in angle
+    // order within a scan, so the window is a run of neighbours.
+    Eigen::Matrix3d A = Eigen::Matrix3d::Zero();
+    Eigen::Vector3d b = Eigen::Vector3d::Zero();
+    int used = 0;
+    const auto add = [&](std::size_t j) {
+      const double u = std::remainder(a[j] - a[i], 2 * kPi);
+      if (!(std::abs(u) <= half_angle)) return false;
+      if (std::abs(r[j] - r[i]) <= max_jump) {
+        const Eigen::Vector3d f(1, u, u * u);
+        A += f * f.transpose();
+        b += f * r[j];
+        ++used;
+      }
+      return true;
+    };
+    for (std::size_t j = i; j < n && add(j); ++j) {
+    }
+    for (std::size_t j = i; j-- > 0 && add(j);) {
+    }
+    if (used < 5) continue;  // too few to fit three terms and still average
+    const Eigen::Vector3d c = A.ldlt().solve(b);
+    if (std::isfinite(c[0]) && c[0] > 0) {
+      out->points_L[begin + i] = in.points_L[begin + i] * (c[0] / r[i]);
+    }
+  }
+}
+
+}  // namespace
+
 LidarLog LidarLog::smoothed_ranges(double half_angle, double max_jump) const {
   LidarLog out = *this;
   // Scans are independent: the two halves give one thread's bits.
@@ -38,42 +86,7 @@ LidarLog LidarLog::smoothed_ranges(double half_angle, double max_jump) const {
                 [&](std::size_t first, std::size_t last) {
                   std::vector<double> range, angle;
                   for (std::size_t k = first; k < last; ++k) {
-                    const std::size_t begin = scan_begin[k], end = scan_begin[k + 1];
-                    range.resize(end - begin);
-                    angle.resize(end - begin);
-                    for (std::size_t i = begin; i < end; ++i) {
-                      range[i - begin] = points_L[i].norm();
-                      angle[i - begin] = std::atan2(points_L[i].y(), points_L[i].x());
-                    }
-                    const std::size_t n = end - begin;
-                    for (std::size_t i = 0; i < n; ++i) {
-                      if (!(range[i] > 0)) continue;
-                      // Normal equations of r = c0 + c1 u + c2 u^2, u = angle - angle_i; returns
-                      // stay in angle order within a scan, so the window is a run of neighbours.
-                      Eigen::Matrix3d A = Eigen::Matrix3d::Zero();
-                      Eigen::Vector3d b = Eigen::Vector3d::Zero();
-                      int used = 0;
-                      const auto add = [&](std::size_t j) {
-                        const double u = std::remainder(angle[j] - angle[i], 2 * kPi);
-                        if (!(std::abs(u) <= half_angle)) return false;
-                        if (std::abs(range[j] - range[i]) <= max_jump) {
-                          const Eigen::Vector3d f(1, u, u * u);
-                          A += f * f.transpose();
-                          b += f * range[j];
-                          ++used;
-                        }
-                        return true;
-                      };
-                      for (std::size_t j = i; j < n && add(j); ++j) {
-                      }
-                      for (std::size_t j = i; j-- > 0 && add(j);) {
-                      }
-                      if (used < 5) continue;  // too few to fit three terms and still average
-                      const Eigen::Vector3d c = A.ldlt().solve(b);
-                      if (std::isfinite(c[0]) && c[0] > 0) {
-                        out.points_L[begin + i] = points_L[begin + i] * (c[0] / range[i]);
-                      }
-                    }
+                    smooth_scan_ranges(*this, k, half_angle, max_jump, &range, &angle, &out);
                   }
                 });
   return out;
