@@ -160,6 +160,35 @@ TEST(Scans, SmoothedRangesCutNoiseAndKeepSteps) {
   EXPECT_EQ(log.smoothed_ranges(0, 0.15).points_L, log.points_L);
 }
 
+TEST(Scans, SmoothedRangesOfALargeLogAreEachScansOwn) {
+  // Large enough to be smoothed on two threads; each scan alone is smoothed on one.
+  std::mt19937 rng(9);
+  std::normal_distribution<double> noise(0, 0.05);
+  LidarLog log;
+  for (int k = 0; k < 300; ++k) {
+    std::vector<Eigen::Vector3d> scan;
+    for (int i = -120; i <= 120; ++i) {
+      const double a = deg2rad(0.25 * i + 0.01 * k);
+      const double r = (i < 10 * (k % 7) ? 4.0 : 8.0) / std::cos(a) + noise(rng);
+      scan.emplace_back(r * std::cos(a), r * std::sin(a), 0);
+    }
+    log.add(0.025 * k, scan);
+  }
+  ASSERT_GE(log.num_points(), 50000u);
+  const LidarLog smooth = log.smoothed_ranges(deg2rad(4), 0.15);
+  for (std::size_t k = 0; k < log.num_scans(); ++k) {
+    LidarLog one;
+    one.add(log.stamps[k],
+            std::vector<Eigen::Vector3d>(
+                log.points_L.begin() + static_cast<std::ptrdiff_t>(log.scan_begin[k]),
+                log.points_L.begin() + static_cast<std::ptrdiff_t>(log.scan_begin[k + 1])));
+    const LidarLog alone = one.smoothed_ranges(deg2rad(4), 0.15);
+    for (std::size_t i = 0; i < alone.num_points(); ++i) {
+      ASSERT_EQ(alone.points_L[i], smooth.points_L[log.scan_begin[k] + i]) << k << " " << i;
+    }
+  }
+}
+
 TEST(Writers, RoundTripAndLeaveNoTemporaryFile) {
   std::vector<Pose> poses(2);
   poses[1].stamp = 0.005;
