@@ -65,6 +65,39 @@ TEST(PlaneRefinement, RecoversTheCalibrationInPlanarWorlds) {
   }
 }
 
+TEST(PlaneRefinement, SeveralVoxelGridsRecoverItToo) {
+  // Each return on a patch of each of three grids, weighed a third: the same answer's accuracy,
+  // about three times the patches, each return counted once in the report.
+  const SimLog log = quiet_log("room");
+  const Trajectory raw = log.trajectory();
+  const Trajectory smoothed = smooth_trajectory(raw, 0.2);
+  std::array<bool, kNumParams> free{};
+  for (int p = 0; p <= kScale; ++p) free[p] = true;
+  const PlaneRefinementReport one =
+      refine_on_planes(log.lidar_log(), raw, smoothed, off_by(log.truth), free);
+  PlaneRefinementOptions options;
+  options.voxel_grids = 3;
+  const PlaneRefinementReport three =
+      refine_on_planes(log.lidar_log(), raw, smoothed, off_by(log.truth), free, options);
+  EXPECT_GT(three.patches, 2 * one.patches);
+  EXPECT_LT(three.patches, 4 * one.patches);
+  EXPECT_LE(three.returns_on_patches, three.returns);
+  EXPECT_GT(three.returns_on_patches, three.returns / 2);
+  EXPECT_NEAR(three.range_noise, 0.005, 0.001);
+  const Calibration& c = three.result;
+  EXPECT_NEAR(c.x, log.truth.x, 0.002);
+  EXPECT_NEAR(c.y, log.truth.y, 0.002);
+  EXPECT_NEAR(c.z, log.truth.z, 0.004);
+  EXPECT_NEAR(c.roll, log.truth.roll, deg2rad(0.05));
+  EXPECT_NEAR(c.pitch, log.truth.pitch, deg2rad(0.05));
+  EXPECT_NEAR(c.yaw, log.truth.yaw, deg2rad(0.05));
+  EXPECT_NEAR(c.scale / log.truth.scale, 1, 1.5e-3);
+  options.voxel_grids = 0;
+  std::string why;
+  EXPECT_FALSE(options.IsValid(&why));
+  EXPECT_NE(why.find("voxel_grids"), std::string::npos);
+}
+
 TEST(PlaneRefinement, HoldsWhatIsNotFree) {
   const SimLog log = quiet_log("room");
   const Trajectory raw = log.trajectory();
