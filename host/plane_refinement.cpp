@@ -302,7 +302,8 @@ PlaneRefinementReport refine_on_planes(const LidarLog& returns, const Trajectory
     // refined cloud in each further round.
     project_all(association);
     // Each return on its patch in each of voxel_grids grids, weighed 1 / voxel_grids in each:
-    // one grid's association flips whole patches with small changes of the start.
+    // the answer depends less on where the voxels fall, though it is no more accurate on
+    // average (docs/cost.md, "Where the voxels fall").
     std::uint32_t n_patches = 0;
     order.clear();
     entry_patch.clear();

@@ -54,7 +54,8 @@ struct PlaneRefinementOptions {
 struct PlaneRefinementReport {
   Calibration start, result;
   PoseCorrection correction;  // of the smoothed poses, positions in egomotion units
-  std::size_t returns = 0, returns_on_patches = 0, patches = 0;  // of the last round
+  // Of the last round; returns_on_patches is the grids' mean, patches their sum.
+  std::size_t returns = 0, returns_on_patches = 0, patches = 0;
   std::size_t returns_gated = 0;  // on patches, left out of the last step: far off their patch
   double range_noise = 0;         // m, along the beam: from the residuals, at the last step
   double position_noise = 0;      // egomotion units, and rad: what pose smoothing took away
