@@ -170,6 +170,10 @@ TEST(Cli, CalibrateRefinesOnPlanes) {
   EXPECT_NE(r.code, 0);
   EXPECT_NE(r.output.find("--refine planes needs --smooth-poses"), std::string::npos) << r.output;
   EXPECT_FALSE(exists(dir + "/calib.json"));
+  r = run("calibrate" + input + " --refine-grids 0");
+  EXPECT_NE(r.code, 0);
+  EXPECT_NE(r.output.find("--refine-grids"), std::string::npos) << r.output;
+  EXPECT_FALSE(exists(dir + "/calib.json"));
   r = run("calibrate" + input + " --refine auto --smooth-poses 0 --schedule none --max-evals 3");
   ASSERT_EQ(r.code, 0) << r.output;  // auto: no smoothing, no refinement
   {
@@ -185,6 +189,7 @@ TEST(Cli, CalibrateRefinesOnPlanes) {
   const nlohmann::json j = nlohmann::json::parse(out);
   const nlohmann::json& refinement = j["refinement"];
   EXPECT_EQ(refinement["method"], "planes");
+  EXPECT_EQ(refinement["voxel_grids"], 1);
   EXPECT_GT(refinement["patches"].get<int>(), 100);
   EXPECT_GT(refinement["returns_on_patches"].get<double>(),
             0.5 * refinement["returns"].get<double>());

@@ -482,6 +482,7 @@ void add_calibrate_command(CLI::App& app) {
       const PlaneRefinementReport& refined = *refined_report;
       result = refined.result;
       refinement["before"] = calibration_json(r.result);
+      refinement["voxel_grids"] = a->refinement.voxel_grids;
       refinement["patches"] = refined.patches;
       refinement["returns"] = refined.returns;
       refinement["returns_on_patches"] = refined.returns_on_patches;
