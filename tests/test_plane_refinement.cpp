@@ -37,13 +37,19 @@ Calibration off_by(const Calibration& truth) {
   return c;
 }
 
+// x .. scale free; the time offset held.
+std::array<bool, kNumParams> seven_free() {
+  std::array<bool, kNumParams> free{};
+  for (int p = 0; p <= kScale; ++p) free[p] = true;
+  return free;
+}
+
 TEST(PlaneRefinement, RecoversTheCalibrationInPlanarWorlds) {
   for (const std::string env : {"room", "plane_city"}) {
     const SimLog log = quiet_log(env);
     const Trajectory raw = log.trajectory();
     const Trajectory smoothed = smooth_trajectory(raw, 0.2);
-    std::array<bool, kNumParams> free{};
-    for (int p = 0; p <= kScale; ++p) free[p] = true;
+    const std::array<bool, kNumParams> free = seven_free();
     const PlaneRefinementReport r =
         refine_on_planes(log.lidar_log(), raw, smoothed, off_by(log.truth), free);
     EXPECT_GT(r.patches, 50u) << env;
@@ -71,8 +77,7 @@ TEST(PlaneRefinement, SeveralVoxelGridsRecoverItToo) {
   const SimLog log = quiet_log("room");
   const Trajectory raw = log.trajectory();
   const Trajectory smoothed = smooth_trajectory(raw, 0.2);
-  std::array<bool, kNumParams> free{};
-  for (int p = 0; p <= kScale; ++p) free[p] = true;
+  const std::array<bool, kNumParams> free = seven_free();
   const PlaneRefinementReport one =
       refine_on_planes(log.lidar_log(), raw, smoothed, off_by(log.truth), free);
   PlaneRefinementOptions options;
