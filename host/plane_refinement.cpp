@@ -292,11 +292,18 @@ PlaneRefinementReport refine_on_planes(const LidarLog& returns, const Trajectory
   std::vector<char> active;
   std::vector<PatchSolve> solves;
   // The patches' terms in two parts, each accumulated on its own (on two threads for large
-  // logs) and then added, part 0's first: the same bits on one thread or two.
-  ReducedNormalEquations normal(n_nodes, n_cal), normal_part(n_nodes, n_cal);
-  Eigen::VectorXd g(n_x), g_part(n_x);
-  std::vector<int> local[2] = {std::vector<int>(n_x, -1), std::vector<int>(n_x, -1)};
-  std::vector<Eigen::Vector3d> B[2];
+  // logs) and then added to part 0's: the same bits on one thread or two.
+  struct Part {
+    Part(std::size_t nodes, int globals, std::size_t columns)
+        : normal(nodes, globals), g(static_cast<Eigen::Index>(columns)), local(columns, -1) {}
+    ReducedNormalEquations normal;
+    Eigen::VectorXd g;
+    std::vector<int> local;          // a column's place among the patch's columns, or -1
+    std::vector<Eigen::Vector3d> B;  // the patch's coupling to its columns
+  };
+  Part parts[2] = {Part(n_nodes, n_cal, n_x), Part(n_nodes, n_cal, n_x)};
+  ReducedNormalEquations& normal = parts[0].normal;
+  Eigen::VectorXd& g = parts[0].g;
   for (int round = 0; round < options.association_rounds; ++round) {
     // Patches found on the smoothed ranges, then fitted to the raw ones; found again on the
     // refined cloud in each further round.
@@ -343,14 +350,16 @@ PlaneRefinementReport refine_on_planes(const LidarLog& returns, const Trajectory
     active.assign(order.size(), 1);
     solves.resize(n_patches);
     // The two parts split the returns on patches in half, at a patch's start.
-    std::uint32_t split = 0;
-    while (split < n_patches && patch_begin[split] < order.size() / 2) ++split;
+    std::uint32_t part_begin[3] = {0, 0, n_patches};
+    while (part_begin[1] < n_patches && patch_begin[part_begin[1]] < order.size() / 2) {
+      ++part_begin[1];
+    }
     const bool parallel = order.size() >= kParallelPoints;
     for (int iteration = 0;; ++iteration) {
-      normal.clear();
-      normal_part.clear();
-      g.setZero();
-      g_part.setZero();
+      for (Part& part : parts) {
+        part.normal.clear();
+        part.g.setZero();
+      }
       const double s = calib.scale;
       const Eigen::Matrix3d Rx = rotation_from_rpy(calib.roll, 0, 0);
       const Eigen::Matrix3d Ry = rotation_from_rpy(0, calib.pitch, 0);
@@ -454,15 +463,12 @@ PlaneRefinementReport refine_on_planes(const LidarLog& returns, const Trajectory
       report.range_noise = std::max(1e-4, sigma_estimate);
       const double sigma2 = report.range_noise * report.range_noise;
       const double w = 1 / (sigma2 * options.voxel_grids);
-      const auto accumulate = [&](std::size_t part) {
-        ReducedNormalEquations& normal_here = part == 0 ? normal : normal_part;
-        Eigen::VectorXd& g_here = part == 0 ? g : g_part;
-        std::vector<int>& local_here = local[part];
-        std::vector<Eigen::Vector3d>& B_here = B[part];
+      const auto accumulate = [&](std::size_t index) {
+        Part& part = parts[index];
         constexpr int kMaxColumns = 12 + kCalParams;
         std::array<std::uint32_t, kMaxColumns> col{};
         std::array<double, kMaxColumns> J{}, G{};
-        for (std::uint32_t P = part == 0 ? 0 : split; P < (part == 0 ? split : n_patches); ++P) {
+        for (std::uint32_t P = part_begin[index]; P < part_begin[index + 1]; ++P) {
           const Eigen::Vector3d& n = planes[P].normal;
           Eigen::Vector3d u1, u2;
           tangent_basis(n, &u1, &u2);
@@ -470,7 +476,7 @@ PlaneRefinementReport refine_on_planes(const LidarLog& returns, const Trajectory
           Eigen::Vector3d gp = Eigen::Vector3d::Zero();
           PatchSolve& solve = solves[P];
           solve.columns.clear();
-          B_here.clear();
+          part.B.clear();
           for (std::size_t k = patch_begin[P]; k < patch_begin[P + 1]; ++k) {
             if (!active[k]) continue;
             const std::uint32_t i = order[k];
@@ -518,17 +524,17 @@ PlaneRefinementReport refine_on_planes(const LidarLog& returns, const Trajectory
             }
             const Eigen::Vector3d Jp(-1, u1.dot(rel), u2.dot(rel));
             const Eigen::Vector3d Gp(0, u1.dot(beam), u2.dot(beam));
-            normal_here.add_outer(col.data(), J.data(), m, w);
+            part.normal.add_outer(col.data(), J.data(), m, w);
             for (int a = 0; a < m; ++a) {
               const double wa = w * J[a];
-              g_here[col[a]] += -wa * r + sigma2 * w * gb * G[a];
-              int& l = local_here[col[a]];
+              part.g[col[a]] += -wa * r + sigma2 * w * gb * G[a];
+              int& l = part.local[col[a]];
               if (l < 0) {
                 l = static_cast<int>(solve.columns.size());
                 solve.columns.push_back(col[a]);
-                B_here.push_back(Eigen::Vector3d::Zero());
+                part.B.push_back(Eigen::Vector3d::Zero());
               }
-              B_here[static_cast<std::size_t>(l)] += wa * Jp;
+              part.B[static_cast<std::size_t>(l)] += wa * Jp;
             }
             A += w * Jp * Jp.transpose();
             gp += -w * r * Jp + sigma2 * w * gb * Gp;
@@ -539,23 +545,23 @@ PlaneRefinementReport refine_on_planes(const LidarLog& returns, const Trajectory
           const std::size_t cols = solve.columns.size();
           solve.C.resize(3, static_cast<Eigen::Index>(cols));
           for (std::size_t c = 0; c < cols; ++c) {
-            solve.C.col(static_cast<Eigen::Index>(c)) = B_here[c];
-            local_here[solve.columns[c]] = -1;
+            solve.C.col(static_cast<Eigen::Index>(c)) = part.B[c];
+            part.local[solve.columns[c]] = -1;
           }
           solve.llt.matrixL().solveInPlace(solve.C);
           solve.g = solve.llt.matrixL().solve(gp);
-          normal_here.subtract(solve.columns, solve.C);
+          part.normal.subtract(solve.columns, solve.C);
           const Eigen::VectorXd Ctg = solve.C.transpose() * solve.g;
           for (std::size_t a = 0; a < cols; ++a) {
-            g_here[solve.columns[a]] -= Ctg[static_cast<Eigen::Index>(a)];
+            part.g[solve.columns[a]] -= Ctg[static_cast<Eigen::Index>(a)];
           }
         }
       };
       in_indexed_halves(2, parallel, [&](int, std::size_t begin, std::size_t end) {
-        for (std::size_t part = begin; part < end; ++part) accumulate(part);
+        for (std::size_t index = begin; index < end; ++index) accumulate(index);
       });
-      normal.add(normal_part);
-      g += g_part;
+      normal.add(parts[1].normal);
+      g += parts[1].g;
 
       // The nodes' prior: the raw poses (H, b) and the smoothness of the correction.
       for (int c = 0; c < 6; ++c) {
