@@ -6,6 +6,7 @@
 #include <cmath>
 #include <cstdio>
 #include <map>
+#include <optional>
 #include <sstream>
 
 #include "cli/cost_flags.hpp"
@@ -18,6 +19,7 @@
 
 using namespace rqecal;
 using rqecal::cli::format_g;
+using rqecal::cli::refine_or_keep;
 using rqecal::cli::refines_on_planes;
 
 namespace {
@@ -399,35 +401,36 @@ int run_study(int argc, char** argv) {
             scans, poses, cost_options, stages, options, [&] { return make_opencl_backend(grid); },
             correction_rounds, white_rotation, run_correction);
         r = corrected.calibration;
-        if (refines_on_planes(refine, smooth)) {
-          try {
-            Calibration refine_start = r.result;
-            if (refine_from_truth) {
-              refine_start = log.truth;
-              refine_start.x += 0.01;
-              refine_start.y -= 0.01;
-              refine_start.z += 0.01;
-              refine_start.roll += deg2rad(0.1);
-              refine_start.pitch += deg2rad(0.1);
-              refine_start.yaw += deg2rad(0.1);
-              refine_start.scale *= 1.005;
-            }
-            const PlaneRefinementReport refined = refine_on_planes(
-                raw, log.trajectory(), poses, refine_start, options.free, refinement);
-            const std::array<double, 7> j = signed_errors(r.result, log.truth);
-            std::fprintf(
-                stderr,
-                "searched %s %d: %.3f %.3f %.3f mm %.4f %.4f %.4f deg %.4f e-3; refined on "
-                "%zu patches (%zu of %zu returns) in %.1f s, range noise %.1f mm\n",
-                env.c_str(), seed, j[0], j[1], j[2], j[3], j[4], j[5], j[6], refined.patches,
-                refined.returns_on_patches, refined.returns, refined.seconds,
-                1e3 * refined.range_noise);
-            r.result = refined.result;
-            r.seconds += refined.seconds;
-          } catch (const Error& e) {
-            if (refine == "planes") throw;
-            std::fprintf(stderr, "%s %d: not refined: %s\n", env.c_str(), seed, e.what());
-          }
+        const std::optional<PlaneRefinementReport> refined = refine_or_keep(
+            refine, smooth,
+            [&] {
+              Calibration refine_start = r.result;
+              if (refine_from_truth) {
+                refine_start = log.truth;
+                refine_start.x += 0.01;
+                refine_start.y -= 0.01;
+                refine_start.z += 0.01;
+                refine_start.roll += deg2rad(0.1);
+                refine_start.pitch += deg2rad(0.1);
+                refine_start.yaw += deg2rad(0.1);
+                refine_start.scale *= 1.005;
+              }
+              return refine_on_planes(raw, log.trajectory(), poses, refine_start, options.free,
+                                      refinement);
+            },
+            [&](const Error& e) {
+              std::fprintf(stderr, "%s %d: not refined: %s\n", env.c_str(), seed, e.what());
+            });
+        if (refined) {
+          const std::array<double, 7> j = signed_errors(r.result, log.truth);
+          std::fprintf(stderr,
+                       "searched %s %d: %.3f %.3f %.3f mm %.4f %.4f %.4f deg %.4f e-3; refined on "
+                       "%zu patches (%zu of %zu returns) in %.1f s, range noise %.1f mm\n",
+                       env.c_str(), seed, j[0], j[1], j[2], j[3], j[4], j[5], j[6],
+                       refined->patches, refined->returns_on_patches, refined->returns,
+                       refined->seconds, 1e3 * refined->range_noise);
+          r.result = refined->result;
+          r.seconds += refined->seconds;
         }
         if (!residual_csv.empty()) {
           const Trajectory truth = noise_free_trajectory();

@@ -467,17 +467,16 @@ void add_calibrate_command(CLI::App& app) {
     const CalibrationReport& r = corrected.calibration;
     Calibration result = r.result;
     json refinement = {{"method", refine ? "planes" : "none"}, {"requested", a->refine}};
-    std::optional<PlaneRefinementReport> refined_report;
-    if (refine) {
-      try {
-        refined_report = refine_on_planes(raw_log, raw_trajectory, trajectory, r.result,
-                                          options.free, a->refinement);
-      } catch (const Error& e) {
-        if (a->refine == "planes") throw;
-        refinement["method"] = "none";
-        refinement["skipped"] = e.what();
-      }
-    }
+    const std::optional<PlaneRefinementReport> refined_report = refine_or_keep(
+        a->refine, flags->smooth_poses,
+        [&] {
+          return refine_on_planes(raw_log, raw_trajectory, trajectory, r.result, options.free,
+                                  a->refinement);
+        },
+        [&](const Error& e) {
+          refinement["method"] = "none";
+          refinement["skipped"] = e.what();
+        });
     if (refined_report) {
       const PlaneRefinementReport& refined = *refined_report;
       result = refined.result;

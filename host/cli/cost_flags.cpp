@@ -27,6 +27,20 @@ bool refines_on_planes(const std::string& mode, double smooth_poses) {
   return mode == "planes" || (mode == "auto" && smooth_poses > 0);
 }
 
+std::optional<PlaneRefinementReport> refine_or_keep(
+    const std::string& mode, double smooth_poses,
+    const std::function<PlaneRefinementReport()>& refine,
+    const std::function<void(const Error&)>& skipped) {
+  if (!refines_on_planes(mode, smooth_poses)) return std::nullopt;
+  try {
+    return refine();
+  } catch (const Error& e) {
+    if (mode == "planes") throw;
+    skipped(e);
+    return std::nullopt;
+  }
+}
+
 namespace {
 
 // A flag's value: a finite number of at least `low` (or "auto").

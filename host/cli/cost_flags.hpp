@@ -2,11 +2,15 @@
 // The flags that choose the cost model (CostOptions) and the device grid's arithmetic, shared by
 // the rqecal subcommands and bench/paper_study so that both take the same names, help and checks.
 #include <CLI/CLI.hpp>
+#include <functional>
+#include <optional>
 #include <string>
 #include <vector>
 
 #include "rqecal/calibrate.hpp"
 #include "rqecal/cost.hpp"
+#include "rqecal/error.hpp"
+#include "rqecal/plane_refinement.hpp"
 
 namespace rqecal::cli {
 
@@ -17,6 +21,13 @@ std::string format_g(double v);
 // Whether --refine `mode` refines on planes: planes, or auto where the poses are smoothed
 // (`smooth_poses` > 0 s).
 bool refines_on_planes(const std::string& mode, double smooth_poses);
+// The plane refinement as --refine `mode` asks: `refine`'s report, or none where it is not asked
+// for. Where `refine` throws rqecal::Error (too few returns on planes), planes passes it on and
+// auto hands it to `skipped` and keeps the search's result (none).
+std::optional<PlaneRefinementReport> refine_or_keep(
+    const std::string& mode, double smooth_poses,
+    const std::function<PlaneRefinementReport()>& refine,
+    const std::function<void(const Error&)>& skipped);
 
 struct CostModelFlags {
   std::string cost, cutoff = "auto", kernel = "auto", precision = "double",
