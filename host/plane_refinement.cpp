@@ -144,7 +144,8 @@ struct PatchSolve {
 PlaneRefinementReport refine_on_planes(const LidarLog& returns, const Trajectory& raw_poses,
                                        const Trajectory& smoothed_poses, const Calibration& start,
                                        const std::array<bool, kNumParams>& free,
-                                       const PlaneRefinementOptions& options) {
+                                       const PlaneRefinementOptions& options,
+                                       const LidarLog* association) {
   const auto clock_start = std::chrono::steady_clock::now();
   std::string why;
   if (!options.IsValid(&why)) throw Error(why);
@@ -162,8 +163,14 @@ PlaneRefinementReport refine_on_planes(const LidarLog& returns, const Trajectory
   }
 
   // The association sees the ranges smoothed along the scans.
-  const LidarLog association =
-      returns.smoothed_ranges(options.association_half_angle, kSameSurfaceJump);
+  LidarLog smoothed_here;
+  if (association == nullptr) {
+    smoothed_here = returns.smoothed_ranges(options.association_half_angle, kSameSurfaceJump);
+    association = &smoothed_here;
+  } else if (association->num_points() != returns.num_points() ||
+             association->scan_begin != returns.scan_begin) {
+    throw Error("plane refinement: the association's returns are not the returns' own");
+  }
 
   // Nodes over the poses' span, and each scan's smoothed pose.
   const double span = smoothed_poses.end_time() - smoothed_poses.begin_time();
@@ -307,7 +314,7 @@ PlaneRefinementReport refine_on_planes(const LidarLog& returns, const Trajectory
   for (int round = 0; round < options.association_rounds; ++round) {
     // Patches found on the smoothed ranges, then fitted to the raw ones; found again on the
     // refined cloud in each further round.
-    project_all(association);
+    project_all(*association);
     // Each return on its patch in each of voxel_grids grids, weighed 1 / voxel_grids in each:
     // the answer depends less on where the voxels fall, though it is no more accurate on
     // average (docs/cost.md, "Where the voxels fall").

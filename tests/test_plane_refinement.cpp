@@ -118,6 +118,26 @@ TEST(PlaneRefinement, HoldsWhatIsNotFree) {
   EXPECT_NE(r.result.x, start.x);
 }
 
+TEST(PlaneRefinement, TakesTheCallersSmoothedRangesForTheSameBits) {
+  const SimLog log = quiet_log("room");
+  const LidarLog returns = log.lidar_log();
+  const Trajectory raw = log.trajectory();
+  const Trajectory smoothed = smooth_trajectory(raw, 0.2);
+  const std::array<bool, kNumParams> free = seven_free();
+  const PlaneRefinementOptions options;
+  const LidarLog association =
+      returns.smoothed_ranges(options.association_half_angle, kSameSurfaceJump);
+  const PlaneRefinementReport here =
+      refine_on_planes(returns, raw, smoothed, off_by(log.truth), free, options);
+  const PlaneRefinementReport given =
+      refine_on_planes(returns, raw, smoothed, off_by(log.truth), free, options, &association);
+  EXPECT_EQ(here.result.to_array(), given.result.to_array());
+  EXPECT_EQ(here.patches, given.patches);
+  // Another log's returns are refused, not read past their end.
+  const LidarLog thinned = association.thinned(2);
+  EXPECT_THROW(refine_on_planes(returns, raw, smoothed, log.truth, free, options, &thinned), Error);
+}
+
 TEST(PlaneRefinement, RefusesPosesThatWereNotSmoothed) {
   const SimLog log = quiet_log("room");
   const Trajectory raw = log.trajectory();

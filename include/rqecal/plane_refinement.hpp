@@ -70,9 +70,13 @@ struct PlaneRefinementReport {
 // the raw lidar returns, with `raw_poses` and `smoothed_poses` (the same stamps). Throws
 // rqecal::Error on invalid options, trajectories of different lengths, poses that were not
 // smoothed (no noise to weigh them by), or fewer than 100 returns on patches.
+// `association`, where the caller has it, is `returns` as
+// returns.smoothed_ranges(options.association_half_angle, kSameSurfaceJump) gives them, so that
+// they are not smoothed again (nullptr: smoothed here).
 PlaneRefinementReport refine_on_planes(const LidarLog& returns, const Trajectory& raw_poses,
                                        const Trajectory& smoothed_poses, const Calibration& start,
                                        const std::array<bool, kNumParams>& free,
-                                       const PlaneRefinementOptions& options = {});
+                                       const PlaneRefinementOptions& options = {},
+                                       const LidarLog* association = nullptr);
 
 }  // namespace rqecal
