@@ -139,6 +139,257 @@ struct PatchSolve {
   Eigen::Vector3d g;                           // L^-1 g_patch
 };
 
+// The patches' terms accumulated apart (refine_on_planes' two parts).
+struct Part {
+  Part(std::size_t nodes, int globals, std::size_t columns)
+      : normal(nodes, globals), g(static_cast<Eigen::Index>(columns)), local(columns, -1) {}
+  ReducedNormalEquations normal;
+  Eigen::VectorXd g;
+  std::vector<int> local;          // a column's place among the patch's columns, or -1
+  std::vector<Eigen::Vector3d> B;  // the patch's coupling to its columns
+};
+
+// What one Gauss-Newton step builds the patches' terms from.
+struct PatchTerms {
+  const std::vector<Eigen::Vector3d>& points_L;
+  const std::vector<std::uint32_t>& scan_of;
+  const std::vector<ScanPose>& scan_pose;
+  const std::vector<Eigen::Matrix3d>& R_k;  // the scans' corrected poses
+  const std::vector<Eigen::Vector3d>& t_k;
+  const std::vector<std::uint32_t>& order;  // the returns on patches, patch by patch
+  const std::vector<std::size_t>& patch_begin;
+  const std::vector<Plane>& planes;
+  const std::vector<double>& residual;  // across its patch, and the beam's share across it
+  const std::vector<double>& across;
+  const std::vector<char>& active;   // not gated
+  std::array<int, kCalParams> slot;  // a calibration parameter's column after the nodes', or -1
+  std::size_t n_nodes;
+  double scale;
+  Eigen::Matrix3d R_CL, dR[3];  // R_C_L and its derivatives in roll, pitch, yaw
+  Eigen::Vector3d t_CL;
+  double w, sigma2;  // a residual's weight, and the range noise's variance
+};
+
+// Patch P's returns added to part's normal equations, with the patch eliminated (its Schur
+// complement); what the back-substitution needs is left in *out.
+void add_patch(const PatchTerms& t, std::uint32_t P, Part* part, PatchSolve* out) {
+  constexpr int kMaxColumns = 12 + kCalParams;
+  std::array<std::uint32_t, kMaxColumns> col{};
+  std::array<double, kMaxColumns> J{}, G{};
+  const double s = t.scale, w = t.w, sigma2 = t.sigma2;
+  const Eigen::Matrix3d& R_CL = t.R_CL;
+  const Eigen::Vector3d& n = t.planes[P].normal;
+  Eigen::Vector3d u1, u2;
+  tangent_basis(n, &u1, &u2);
+  Eigen::Matrix3d A = Eigen::Matrix3d::Zero();
+  Eigen::Vector3d gp = Eigen::Vector3d::Zero();
+  PatchSolve& solve = *out;
+  solve.columns.clear();
+  part->B.clear();
+  for (std::size_t k = t.patch_begin[P]; k < t.patch_begin[P + 1]; ++k) {
+    if (!t.active[k]) continue;
+    const std::uint32_t i = t.order[k];
+    const std::uint32_t scan = t.scan_of[i];
+    const ScanPose& sp = t.scan_pose[scan];
+    const Eigen::Matrix3d& R = t.R_k[scan];
+    const Eigen::Vector3d& p_L = t.points_L[i];
+    const Eigen::Vector3d u_L = p_L.normalized();
+    const Eigen::Vector3d Rq = R * (R_CL * p_L + t.t_CL);
+    const Eigen::Vector3d rel = s * t.t_k[scan] + Rq - t.planes[P].centre;
+    const double r = t.residual[k];  // n . rel, from the gate's pass
+    const Eigen::Vector3d beam = R * (R_CL * u_L);
+    const double gb = t.across[k];  // n . beam: the range noise's share across the patch
+    int m = 0;
+    const Eigen::Vector3d rot = Rq.cross(n), rot_g = beam.cross(n);
+    for (int side = 0; side < 2; ++side) {
+      const double hat = side == 0 ? 1 - sp.weight : sp.weight;
+      const std::size_t node = sp.node + static_cast<std::size_t>(side);
+      for (int c = 0; c < 3; ++c) {
+        col[m] = static_cast<std::uint32_t>(6 * node + c);
+        J[m] = hat * s * n[c];
+        G[m++] = 0;
+      }
+      for (int c = 0; c < 3; ++c) {
+        col[m] = static_cast<std::uint32_t>(6 * node + 3 + c);
+        J[m] = hat * rot[c];
+        G[m++] = hat * rot_g[c];
+      }
+    }
+    const Eigen::Vector3d n_R = R.transpose() * n;
+    for (int j = 0; j < kCalParams; ++j) {
+      if (t.slot[j] < 0) continue;
+      col[m] = static_cast<std::uint32_t>(6 * t.n_nodes + t.slot[j]);
+      if (j < 3) {
+        J[m] = n_R[j];
+        G[m] = 0;
+      } else if (j < 6) {
+        J[m] = n_R.dot(t.dR[j - 3] * p_L);
+        G[m] = n_R.dot(t.dR[j - 3] * u_L);
+      } else {
+        J[m] = n.dot(t.t_k[scan]);
+        G[m] = 0;
+      }
+      ++m;
+    }
+    const Eigen::Vector3d Jp(-1, u1.dot(rel), u2.dot(rel));
+    const Eigen::Vector3d Gp(0, u1.dot(beam), u2.dot(beam));
+    part->normal.add_outer(col.data(), J.data(), m, w);
+    for (int a = 0; a < m; ++a) {
+      const double wa = w * J[a];
+      part->g[col[a]] += -wa * r + sigma2 * w * gb * G[a];
+      int& l = part->local[col[a]];
+      if (l < 0) {
+        l = static_cast<int>(solve.columns.size());
+        solve.columns.push_back(col[a]);
+        part->B.push_back(Eigen::Vector3d::Zero());
+      }
+      part->B[static_cast<std::size_t>(l)] += wa * Jp;
+    }
+    A += w * Jp * Jp.transpose();
+    gp += -w * r * Jp + sigma2 * w * gb * Gp;
+  }
+  // The patch eliminated: S -= B^T A^-1 B, g -= B^T A^-1 gp.
+  A.diagonal().array() += 1e-12 * A.trace() + 1e-30;
+  solve.llt.compute(A);
+  const std::size_t cols = solve.columns.size();
+  solve.C.resize(3, static_cast<Eigen::Index>(cols));
+  for (std::size_t c = 0; c < cols; ++c) {
+    solve.C.col(static_cast<Eigen::Index>(c)) = part->B[c];
+    part->local[solve.columns[c]] = -1;
+  }
+  solve.llt.matrixL().solveInPlace(solve.C);
+  solve.g = solve.llt.matrixL().solve(gp);
+  part->normal.subtract(solve.columns, solve.C);
+  const Eigen::VectorXd Ctg = solve.C.transpose() * solve.g;
+  for (std::size_t a = 0; a < cols; ++a) {
+    part->g[solve.columns[a]] -= Ctg[static_cast<Eigen::Index>(a)];
+  }
+}
+
+// The raw poses' prior on the correction's nodes: their residuals against the smoothed poses on
+// the nodes' hat functions (H banded: its diagonal and first off-diagonal; b per component),
+// weighed by the white noise the smoothing took away, and the smoothness of the correction.
+struct PosePrior {
+  std::vector<double> h_diag, h_off;
+  std::vector<Eigen::Matrix<double, 6, 1>> b_raw;
+  double pose_std[6];
+  double smoothness;
+
+  PosePrior(const std::vector<Pose>& raw, const std::vector<Pose>& smooth,
+            const PoseCorrection& nodes, double position_noise, double rotation_noise,
+            double smoothness_weight)
+      : h_diag(nodes.theta.size(), 0),
+        h_off(nodes.theta.size(), 0),
+        b_raw(nodes.theta.size(), Eigen::Matrix<double, 6, 1>::Zero()),
+        pose_std{position_noise, position_noise, position_noise,
+                 rotation_noise, rotation_noise, rotation_noise},
+        smoothness(smoothness_weight) {
+    for (std::size_t k = 0; k < raw.size(); ++k) {
+      Eigen::Matrix<double, 6, 1> residual;
+      residual.head<3>() = raw[k].t_G_C - smooth[k].t_G_C;
+      residual.tail<3>() =
+          log_so3(raw[k].q_G_C.toRotationMatrix() * smooth[k].q_G_C.toRotationMatrix().transpose());
+      std::size_t n = 0;
+      double a = 0;
+      nodes.bracket(smooth[k].stamp, &n, &a);
+      h_diag[n] += (1 - a) * (1 - a);
+      h_diag[n + 1] += a * a;
+      h_off[n] += (1 - a) * a;
+      b_raw[n] += (1 - a) * residual;
+      b_raw[n + 1] += a * residual;
+    }
+  }
+
+  // Its terms at `correction` added to the node columns of *normal and *g.
+  void add_to(const PoseCorrection& correction, ReducedNormalEquations* normal,
+              Eigen::VectorXd* g) const {
+    const std::size_t n_nodes = correction.theta.size();
+    for (int c = 0; c < 6; ++c) {
+      const double inv = 1 / (pose_std[c] * pose_std[c]);
+      const auto value = [&](std::size_t n) {
+        return c < 3 ? correction.delta[n][c] : correction.theta[n][c - 3];
+      };
+      // S(i, j) and S(j, i) += m / std^2, and the gradient at the correction so far.
+      const auto add = [&](std::size_t i, std::size_t j, double m) {
+        normal->add(6 * i + c, 6 * j + c, m * inv);
+        (*g)[6 * i + c] -= m * inv * value(j);
+        if (i != j) (*g)[6 * j + c] -= m * inv * value(i);
+      };
+      for (std::size_t n = 0; n < n_nodes; ++n) {
+        (*g)[6 * n + c] += b_raw[n][c] * inv;
+        add(n, n, h_diag[n]);
+        if (n + 1 < n_nodes) add(n, n + 1, h_off[n]);
+      }
+      static constexpr double kSecondDifference[3] = {1, -2, 1};
+      for (std::size_t n = 0; n + 2 < n_nodes; ++n) {
+        for (int a = 0; a < 3; ++a) {
+          for (int b = a; b < 3; ++b) {
+            add(n + a, n + b, smoothness * kSecondDifference[a] * kSecondDifference[b]);
+          }
+        }
+      }
+    }
+  }
+};
+
+// Each return against its own expected spread, the range noise `sigma` across its patch (and a
+// quarter of it for what the model misses): another surface's returns near an edge lie off the
+// patch by more than the noise there. A patch that loses more than kMaxGated of its returns so,
+// or whose kept residuals exceed their spread kMaxChi2 times in the mean square, is a mixture,
+// and is left out whole (*active).
+void gate_mixed_patches(double sigma, const std::vector<std::size_t>& patch_begin,
+                        const std::vector<double>& residual, const std::vector<double>& across,
+                        std::vector<char>* active) {
+  std::vector<char>& on = *active;
+  for (std::size_t P = 0; P + 1 < patch_begin.size(); ++P) {
+    std::size_t gated = 0;
+    for (std::size_t k = patch_begin[P]; k < patch_begin[P + 1]; ++k) {
+      const double spread = sigma * std::sqrt(across[k] * across[k] + 1.0 / 16);
+      on[k] = std::abs(residual[k]) <= kGate * spread;
+      gated += !on[k];
+    }
+    double chi2 = 0;
+    for (std::size_t k = patch_begin[P]; k < patch_begin[P + 1]; ++k) {
+      if (!on[k]) continue;
+      chi2 += residual[k] * residual[k] / (sigma * sigma * (across[k] * across[k] + 1.0 / 16));
+    }
+    const double count = static_cast<double>(patch_begin[P + 1] - patch_begin[P]);
+    if (chi2 > kMaxChi2 * (count - static_cast<double>(gated))) {
+      gated = patch_begin[P + 1] - patch_begin[P];
+    }
+    if (gated > kMaxGated * count) {
+      std::fill(on.begin() + static_cast<std::ptrdiff_t>(patch_begin[P]),
+                on.begin() + static_cast<std::ptrdiff_t>(patch_begin[P + 1]), 0);
+    }
+  }
+}
+
+// The range noise from second differences of neighbouring returns on one patch in one scan:
+// r_(i-1) - 2 r_i + r_(i+1) has variance sigma^2 (g_(i-1)^2 + 4 g_i^2 + g_(i+1)^2) (g = n . b),
+// and the smooth part of what the model misses cancels. The residuals' own spread would not do:
+// a biased tilt makes the beams graze and shrinks them. 0 where no three neighbours are active.
+double range_noise_across_patches(const std::vector<std::uint32_t>& order,
+                                  const std::vector<std::uint32_t>& entry_patch,
+                                  const std::vector<std::uint32_t>& scan_of,
+                                  const std::vector<double>& residual,
+                                  const std::vector<double>& across,
+                                  const std::vector<char>& active) {
+  double d2_sum = 0, g2_sum = 0;
+  for (std::size_t k = 1; k + 1 < order.size(); ++k) {
+    const std::uint32_t i = order[k];
+    if (order[k - 1] + 1 != i || order[k + 1] != i + 1 || !active[k - 1] || !active[k] ||
+        !active[k + 1] || entry_patch[k - 1] != entry_patch[k + 1] ||
+        scan_of[order[k - 1]] != scan_of[order[k + 1]]) {
+      continue;
+    }
+    const double d = residual[k - 1] - 2 * residual[k] + residual[k + 1];
+    d2_sum += d * d;
+    g2_sum +=
+        across[k - 1] * across[k - 1] + 4 * across[k] * across[k] + across[k + 1] * across[k + 1];
+  }
+  return g2_sum > 0 ? std::sqrt(d2_sum / g2_sum) : 0.0;
+}
+
 }  // namespace
 
 PlaneRefinementReport refine_on_planes(const LidarLog& returns, const Trajectory& raw_poses,
@@ -270,26 +521,8 @@ PlaneRefinementReport refine_on_planes(const LidarLog& returns, const Trajectory
     }
   };
 
-  // The raw poses' residuals against the smoothed ones, on the nodes' hat functions: H (banded:
-  // diagonal and first off-diagonal) and b, per component.
-  std::vector<double> h_diag(n_nodes, 0), h_off(n_nodes, 0);
-  std::vector<Eigen::Matrix<double, 6, 1>> b_raw(n_nodes, Eigen::Matrix<double, 6, 1>::Zero());
-  for (std::size_t k = 0; k < raw.size(); ++k) {
-    Eigen::Matrix<double, 6, 1> residual;
-    residual.head<3>() = raw[k].t_G_C - smooth[k].t_G_C;
-    residual.tail<3>() =
-        log_so3(raw[k].q_G_C.toRotationMatrix() * smooth[k].q_G_C.toRotationMatrix().transpose());
-    std::size_t n = 0;
-    double a = 0;
-    correction.bracket(smooth[k].stamp, &n, &a);
-    h_diag[n] += (1 - a) * (1 - a);
-    h_diag[n + 1] += a * a;
-    h_off[n] += (1 - a) * a;
-    b_raw[n] += (1 - a) * residual;
-    b_raw[n + 1] += a * residual;
-  }
-  const double pose_std[6] = {report.position_noise, report.position_noise, report.position_noise,
-                              report.rotation_noise, report.rotation_noise, report.rotation_noise};
+  const PosePrior prior(raw, smooth, correction, report.position_noise, report.rotation_noise,
+                        options.smoothness);
 
   std::vector<std::uint32_t> order;  // the returns on patches, patch by patch
   std::vector<std::uint32_t> entry_patch;  // order's patches
@@ -300,14 +533,6 @@ PlaneRefinementReport refine_on_planes(const LidarLog& returns, const Trajectory
   std::vector<PatchSolve> solves;
   // The patches' terms in two parts, each accumulated on its own (on two threads for large
   // logs) and then added to part 0's: the same bits on one thread or two.
-  struct Part {
-    Part(std::size_t nodes, int globals, std::size_t columns)
-        : normal(nodes, globals), g(static_cast<Eigen::Index>(columns)), local(columns, -1) {}
-    ReducedNormalEquations normal;
-    Eigen::VectorXd g;
-    std::vector<int> local;          // a column's place among the patch's columns, or -1
-    std::vector<Eigen::Vector3d> B;  // the patch's coupling to its columns
-  };
   Part parts[2] = {Part(n_nodes, n_cal, n_x), Part(n_nodes, n_cal, n_x)};
   ReducedNormalEquations& normal = parts[0].normal;
   Eigen::VectorXd& g = parts[0].g;
@@ -410,56 +635,11 @@ PlaneRefinementReport refine_on_planes(const LidarLog& returns, const Trajectory
         return std::sqrt(sum_r2 / std::max(sum_g2, 1e-12));
       };
       for (std::size_t k = 0; k < order.size(); ++k) active[k] = std::abs(residual[k]) <= gate;
-      if (round > 0) {
-        // Then each return against its own expected spread, the range noise across its patch
-        // (and a quarter of it for what the model misses): another surface's returns near an
-        // edge lie off the patch by more than the noise there. A patch that loses more than
-        // kMaxGated of its returns so, or whose kept residuals exceed their spread kMaxChi2 times
-        // in the mean square, is a mixture, and is left out whole. Not in the first round: there
-        // the start's own error would pass for a mixture.
-        const double sigma = estimate();
-        for (std::uint32_t P = 0; P < n_patches; ++P) {
-          std::size_t gated = 0;
-          for (std::size_t k = patch_begin[P]; k < patch_begin[P + 1]; ++k) {
-            const double spread = sigma * std::sqrt(across[k] * across[k] + 1.0 / 16);
-            active[k] = std::abs(residual[k]) <= kGate * spread;
-            gated += !active[k];
-          }
-          double chi2 = 0;
-          for (std::size_t k = patch_begin[P]; k < patch_begin[P + 1]; ++k) {
-            if (!active[k]) continue;
-            chi2 +=
-                residual[k] * residual[k] / (sigma * sigma * (across[k] * across[k] + 1.0 / 16));
-          }
-          const double count = static_cast<double>(patch_begin[P + 1] - patch_begin[P]);
-          if (chi2 > kMaxChi2 * (count - static_cast<double>(gated))) {
-            gated = patch_begin[P + 1] - patch_begin[P];
-          }
-          if (gated > kMaxGated * count) {
-            std::fill(active.begin() + static_cast<std::ptrdiff_t>(patch_begin[P]),
-                      active.begin() + static_cast<std::ptrdiff_t>(patch_begin[P + 1]), 0);
-          }
-        }
-      }
+      // Not in the first round: there the start's own error would pass for a mixture.
+      if (round > 0) gate_mixed_patches(estimate(), patch_begin, residual, across, &active);
       estimate();
-      // The range noise from second differences of neighbouring returns on one patch in one
-      // scan: r_(i-1) - 2 r_i + r_(i+1) has variance sigma^2 (g_(i-1)^2 + 4 g_i^2 + g_(i+1)^2)
-      // (g = n . b), and the smooth part of what the model misses cancels. The residuals' own
-      // spread would not do: a biased tilt makes the beams graze and shrinks them.
-      double d2_sum = 0, g2_sum = 0;
-      for (std::size_t k = 1; k + 1 < order.size(); ++k) {
-        const std::uint32_t i = order[k];
-        if (order[k - 1] + 1 != i || order[k + 1] != i + 1 || !active[k - 1] || !active[k] ||
-            !active[k + 1] || entry_patch[k - 1] != entry_patch[k + 1] ||
-            scan_of[order[k - 1]] != scan_of[order[k + 1]]) {
-          continue;
-        }
-        const double d = residual[k - 1] - 2 * residual[k] + residual[k + 1];
-        d2_sum += d * d;
-        g2_sum += across[k - 1] * across[k - 1] + 4 * across[k] * across[k] +
-                  across[k + 1] * across[k + 1];
-      }
-      const double sigma_estimate = g2_sum > 0 ? std::sqrt(d2_sum / g2_sum) : 0.0;
+      const double sigma_estimate =
+          range_noise_across_patches(order, entry_patch, scan_of, residual, across, active);
       report.returns_gated = (order.size() - kept) / static_cast<std::size_t>(options.voxel_grids);
       report.rms_residual.push_back(
           std::sqrt(sum_r2 / static_cast<double>(std::max<std::size_t>(kept, 1))));
@@ -470,132 +650,36 @@ PlaneRefinementReport refine_on_planes(const LidarLog& returns, const Trajectory
       report.range_noise = std::max(1e-4, sigma_estimate);
       const double sigma2 = report.range_noise * report.range_noise;
       const double w = 1 / (sigma2 * options.voxel_grids);
-      const auto accumulate = [&](std::size_t index) {
-        Part& part = parts[index];
-        constexpr int kMaxColumns = 12 + kCalParams;
-        std::array<std::uint32_t, kMaxColumns> col{};
-        std::array<double, kMaxColumns> J{}, G{};
-        for (std::uint32_t P = part_begin[index]; P < part_begin[index + 1]; ++P) {
-          const Eigen::Vector3d& n = planes[P].normal;
-          Eigen::Vector3d u1, u2;
-          tangent_basis(n, &u1, &u2);
-          Eigen::Matrix3d A = Eigen::Matrix3d::Zero();
-          Eigen::Vector3d gp = Eigen::Vector3d::Zero();
-          PatchSolve& solve = solves[P];
-          solve.columns.clear();
-          part.B.clear();
-          for (std::size_t k = patch_begin[P]; k < patch_begin[P + 1]; ++k) {
-            if (!active[k]) continue;
-            const std::uint32_t i = order[k];
-            const std::uint32_t scan = scan_of[i];
-            const ScanPose& sp = scan_pose[scan];
-            const Eigen::Matrix3d& R = R_k[scan];
-            const Eigen::Vector3d& p_L = returns.points_L[i];
-            const Eigen::Vector3d u_L = p_L.normalized();
-            const Eigen::Vector3d Rq = R * (R_CL * p_L + calib.t_C_L());
-            const Eigen::Vector3d rel = s * t_k[scan] + Rq - planes[P].centre;
-            const double r = residual[k];  // n . rel, from the gate's pass
-            const Eigen::Vector3d beam = R * (R_CL * u_L);
-            const double gb = across[k];  // n . beam: the range noise's share across the patch
-            int m = 0;
-            const Eigen::Vector3d rot = Rq.cross(n), rot_g = beam.cross(n);
-            for (int side = 0; side < 2; ++side) {
-              const double hat = side == 0 ? 1 - sp.weight : sp.weight;
-              const std::size_t node = sp.node + static_cast<std::size_t>(side);
-              for (int c = 0; c < 3; ++c) {
-                col[m] = static_cast<std::uint32_t>(6 * node + c);
-                J[m] = hat * s * n[c];
-                G[m++] = 0;
-              }
-              for (int c = 0; c < 3; ++c) {
-                col[m] = static_cast<std::uint32_t>(6 * node + 3 + c);
-                J[m] = hat * rot[c];
-                G[m++] = hat * rot_g[c];
-              }
-            }
-            const Eigen::Vector3d n_R = R.transpose() * n;
-            for (int j = 0; j < kCalParams; ++j) {
-              if (slot[j] < 0) continue;
-              col[m] = static_cast<std::uint32_t>(6 * n_nodes + slot[j]);
-              if (j < 3) {
-                J[m] = n_R[j];
-                G[m] = 0;
-              } else if (j < 6) {
-                J[m] = n_R.dot(dR[j - 3] * p_L);
-                G[m] = n_R.dot(dR[j - 3] * u_L);
-              } else {
-                J[m] = n.dot(t_k[scan]);
-                G[m] = 0;
-              }
-              ++m;
-            }
-            const Eigen::Vector3d Jp(-1, u1.dot(rel), u2.dot(rel));
-            const Eigen::Vector3d Gp(0, u1.dot(beam), u2.dot(beam));
-            part.normal.add_outer(col.data(), J.data(), m, w);
-            for (int a = 0; a < m; ++a) {
-              const double wa = w * J[a];
-              part.g[col[a]] += -wa * r + sigma2 * w * gb * G[a];
-              int& l = part.local[col[a]];
-              if (l < 0) {
-                l = static_cast<int>(solve.columns.size());
-                solve.columns.push_back(col[a]);
-                part.B.push_back(Eigen::Vector3d::Zero());
-              }
-              part.B[static_cast<std::size_t>(l)] += wa * Jp;
-            }
-            A += w * Jp * Jp.transpose();
-            gp += -w * r * Jp + sigma2 * w * gb * Gp;
-          }
-          // The patch eliminated: S -= B^T A^-1 B, g -= B^T A^-1 gp.
-          A.diagonal().array() += 1e-12 * A.trace() + 1e-30;
-          solve.llt.compute(A);
-          const std::size_t cols = solve.columns.size();
-          solve.C.resize(3, static_cast<Eigen::Index>(cols));
-          for (std::size_t c = 0; c < cols; ++c) {
-            solve.C.col(static_cast<Eigen::Index>(c)) = part.B[c];
-            part.local[solve.columns[c]] = -1;
-          }
-          solve.llt.matrixL().solveInPlace(solve.C);
-          solve.g = solve.llt.matrixL().solve(gp);
-          part.normal.subtract(solve.columns, solve.C);
-          const Eigen::VectorXd Ctg = solve.C.transpose() * solve.g;
-          for (std::size_t a = 0; a < cols; ++a) {
-            part.g[solve.columns[a]] -= Ctg[static_cast<Eigen::Index>(a)];
+      const PatchTerms terms{returns.points_L,
+                             scan_of,
+                             scan_pose,
+                             R_k,
+                             t_k,
+                             order,
+                             patch_begin,
+                             planes,
+                             residual,
+                             across,
+                             active,
+                             slot,
+                             n_nodes,
+                             s,
+                             R_CL,
+                             {dR[0], dR[1], dR[2]},
+                             calib.t_C_L(),
+                             w,
+                             sigma2};
+      in_indexed_halves(2, parallel, [&](int, std::size_t begin, std::size_t end) {
+        for (std::size_t index = begin; index < end; ++index) {
+          for (std::uint32_t P = part_begin[index]; P < part_begin[index + 1]; ++P) {
+            add_patch(terms, P, &parts[index], &solves[P]);
           }
         }
-      };
-      in_indexed_halves(2, parallel, [&](int, std::size_t begin, std::size_t end) {
-        for (std::size_t index = begin; index < end; ++index) accumulate(index);
       });
       normal.add(parts[1].normal);
       g += parts[1].g;
 
-      // The nodes' prior: the raw poses (H, b) and the smoothness of the correction.
-      for (int c = 0; c < 6; ++c) {
-        const double inv = 1 / (pose_std[c] * pose_std[c]);
-        const auto value = [&](std::size_t n) {
-          return c < 3 ? correction.delta[n][c] : correction.theta[n][c - 3];
-        };
-        // S(i, j) and S(j, i) += m / std^2, and the gradient at the correction so far.
-        const auto add = [&](std::size_t i, std::size_t j, double m) {
-          normal.add(6 * i + c, 6 * j + c, m * inv);
-          g[6 * i + c] -= m * inv * value(j);
-          if (i != j) g[6 * j + c] -= m * inv * value(i);
-        };
-        for (std::size_t n = 0; n < n_nodes; ++n) {
-          g[6 * n + c] += b_raw[n][c] * inv;
-          add(n, n, h_diag[n]);
-          if (n + 1 < n_nodes) add(n, n + 1, h_off[n]);
-        }
-        static constexpr double kSecondDifference[3] = {1, -2, 1};
-        for (std::size_t n = 0; n + 2 < n_nodes; ++n) {
-          for (int a = 0; a < 3; ++a) {
-            for (int b = a; b < 3; ++b) {
-              add(n + a, n + b, options.smoothness * kSecondDifference[a] * kSecondDifference[b]);
-            }
-          }
-        }
-      }
+      prior.add_to(correction, &normal, &g);
       int solver_iterations = 0;
       const Eigen::VectorXd step = normal.solve(g, 1e-12, &solver_iterations);
       report.solver_iterations.push_back(solver_iterations);
