@@ -51,6 +51,7 @@ add_library(rqecal
   host/pose_correction.cpp
   host/plane_refinement.cpp
   host/reduced_normal_equations.cpp
+  host/voxel_sort.cpp
   host/sweep.cpp
   host/opencl/opencl_backend.cpp
   host/sim/simulate.cpp

@@ -10,6 +10,7 @@
 #include "parallel.hpp"
 #include "reduced_normal_equations.hpp"
 #include "rqecal/error.hpp"
+#include "voxel_sort.hpp"
 
 namespace rqecal {
 
@@ -74,21 +75,21 @@ std::vector<std::uint32_t> find_patches(const std::vector<Eigen::Vector3d>& p,
   const Eigen::Isometry3d to_voxels = frame.inverse();
   std::vector<std::uint32_t> patch(p.size(), kNoPatch);
   std::vector<std::vector<std::uint32_t>> groups{usable}, next;
-  std::vector<std::pair<std::array<std::int64_t, 3>, std::uint32_t>> keyed;
+  std::vector<std::array<std::int64_t, 3>> cells;
+  std::vector<std::pair<std::uint64_t, std::uint32_t>> keyed;
   std::vector<std::uint32_t> members;
   *count = 0;
   double size = options.patch_size;
   for (int level = 0; level < options.patch_levels && !groups.empty(); ++level, size /= 2) {
     next.clear();
     for (const std::vector<std::uint32_t>& group : groups) {
-      keyed.clear();
+      cells.clear();
       for (const std::uint32_t i : group) {
         const Eigen::Vector3d c = (to_voxels * p[i] / size).array().floor();
-        keyed.push_back({{static_cast<std::int64_t>(c.x()), static_cast<std::int64_t>(c.y()),
-                          static_cast<std::int64_t>(c.z())},
-                         i});
+        cells.push_back({static_cast<std::int64_t>(c.x()), static_cast<std::int64_t>(c.y()),
+                         static_cast<std::int64_t>(c.z())});
       }
-      std::sort(keyed.begin(), keyed.end());
+      sort_by_voxel(cells, group, &keyed);
       for (std::size_t a = 0; a < keyed.size();) {
         std::size_t b = a + 1;
         while (b < keyed.size() && keyed[b].first == keyed[a].first) ++b;

@@ -12,7 +12,8 @@ add_executable(rqecal_tests
   test_simulate.cpp
   test_pose_correction.cpp
   test_plane_refinement.cpp
-  test_reduced_normal_equations.cpp)
+  test_reduced_normal_equations.cpp
+  test_voxel_sort.cpp)
 target_include_directories(rqecal_tests PRIVATE ${CMAKE_CURRENT_SOURCE_DIR} ${PROJECT_SOURCE_DIR}/host)
 target_link_libraries(rqecal_tests PRIVATE rqecal GTest::gtest GTest::gtest_main
                       nlohmann_json::nlohmann_json)
