@@ -33,6 +33,15 @@ void LidarLog::add(double stamp, const std::vector<Eigen::Vector3d>& points) {
 
 namespace {
 
+// d, a difference of two atan2 angles (within [-2 pi, 2 pi]), wrapped into [-pi, pi]: the bits
+// of std::remainder(d, 2 pi), for which the subtraction is exact there, at a fraction of its
+// cost.
+double wrapped_angle_difference(double d) {
+  if (d > kPi) return d - 2 * kPi;
+  if (d < -kPi) return d + 2 * kPi;
+  return d;
+}
+
 // smoothed_ranges for the returns of `scan` of `in`, written to `out`; `range` and `angle` are
 // scratch.
 void smooth_scan_ranges(const LidarLog& in, std::size_t scan, double half_angle, double max_jump,
@@ -55,7 +64,7 @@ void smooth_scan_ranges(const LidarLog& in, std::size_t scan, double half_angle,
     Eigen::Vector3d b = Eigen::Vector3d::Zero();
     int used = 0;
     const auto add = [&](std::size_t j) {
-      const double u = std::remainder(a[j] - a[i], 2 * kPi);
+      const double u = wrapped_angle_difference(a[j] - a[i]);
       if (!(std::abs(u) <= half_angle)) return false;
       if (std::abs(r[j] - r[i]) <= max_jump) {
         const Eigen::Vector3d f(1, u, u * u);
