@@ -1,26 +1,39 @@
 #include "rqecal/io.hpp"
 
+#include <fcntl.h>
 #include <unistd.h>
 
+#include <cerrno>
 #include <charconv>
 #include <cmath>
 #include <cstdio>
+#include <filesystem>
 #include <fstream>
 #include <sstream>
 #include <string_view>
 
 #include "rqecal/error.hpp"
+#include "rqecal/geometry.hpp"
 
 namespace rqecal {
 namespace {
 
 std::string read_file(const std::string& path, const char* what) {
+  std::error_code ec;
+  if (std::filesystem::is_directory(path, ec)) {
+    throw Error(path + ": is a directory, not a " + what + " file");
+  }
   std::ifstream in(path, std::ios::binary);
   if (!in) throw Error(path + ": cannot open " + what + " file");
   std::ostringstream buffer;
   buffer << in.rdbuf();
   if (in.bad()) throw Error(path + ": read error");
   return buffer.str();
+}
+
+// A field as messages quote it: at most 40 characters.
+std::string printable(std::string_view s) {
+  return s.size() > 40 ? std::string(s.substr(0, 40)) + "..." : std::string(s);
 }
 
 // Walks the lines of a text file, keeping the 1-based line number for messages.
@@ -52,12 +65,16 @@ class LineReader {
   double number(const std::vector<std::string_view>& fields, std::size_t index,
                 const char* name) const {
     std::string_view s = fields[index];
-    if (!s.empty() && s.front() == '+') s.remove_prefix(1);
+    // One '+' may lead (from_chars takes none); a sign after it is no number.
+    if (!s.empty() && s.front() == '+') {
+      s.remove_prefix(1);
+      if (!s.empty() && (s.front() == '-' || s.front() == '+')) s = {};
+    }
     double value = 0;
     const auto [ptr, ec] = std::from_chars(s.data(), s.data() + s.size(), value);
     if (ec == std::errc::result_out_of_range) {
-      fail("field " + std::to_string(index + 1) + " (" + name + "): '" +
-           std::string(fields[index]) + "' is out of range");
+      fail("field " + std::to_string(index + 1) + " (" + name + "): '" + printable(fields[index]) +
+           "' is out of range");
     }
     if (ec != std::errc() || ptr != s.data() + s.size()) {
       fail("field " + std::to_string(index + 1) + " (" + name + "): '" + printable(fields[index]) +
@@ -71,7 +88,7 @@ class LineReader {
     const double value = number(fields, index, name);
     if (!std::isfinite(value)) {
       fail("field " + std::to_string(index + 1) + " (" + name + ") is not finite: '" +
-           std::string(fields[index]) + "'");
+           printable(fields[index]) + "'");
     }
     return value;
   }
@@ -79,6 +96,12 @@ class LineReader {
   const std::string& path() const { return path_; }
   int line() const { return line_; }
   bool empty() const { return text_.empty(); }
+  // What "no poses / scans in file" adds where the lines end in CR alone (old Mac files).
+  std::string line_end_hint() const {
+    return text_.find('\r') != std::string::npos && text_.find('\n') == std::string::npos
+               ? " (its lines end in CR alone; expected LF or CR LF)"
+               : "";
+  }
 
  private:
   void check_text(std::string_view line) const {
@@ -111,10 +134,6 @@ class LineReader {
     char buf[8];
     std::snprintf(buf, sizeof buf, "%02x", value);
     return buf;
-  }
-
-  static std::string printable(std::string_view s) {
-    return s.size() > 40 ? std::string(s.substr(0, 40)) + "..." : std::string(s);
   }
 
   std::string path_;
@@ -160,7 +179,8 @@ Trajectory load_tum_poses(const std::string& path) {
     poses.push_back(pose);
   }
   if (poses.empty()) {
-    throw Error(path + (reader.empty() ? ": empty poses file" : ": no poses in file"));
+    throw Error(path + (reader.empty() ? ": empty poses file"
+                                       : ": no poses in file" + reader.line_end_hint()));
   }
   return Trajectory(std::move(poses));
 }
@@ -171,6 +191,7 @@ LidarLog load_scans(const std::string& path) {
   LidarLog log;
   LaserScan scan;
   std::size_t scans = 0;
+  int previous_line = 0;
   while (reader.next(&fields)) {
     if (fields.size() < 6) {
       reader.fail(
@@ -178,9 +199,28 @@ LidarLog load_scans(const std::string& path) {
           "r_0 ...), found " +
           std::to_string(fields.size()));
     }
+    const double previous_stamp = scan.stamp;
     scan.stamp = reader.finite_number(fields, 0, kScanFields[0]);
+    if (scans > 0 && !(scan.stamp > previous_stamp)) {
+      reader.fail("timestamp " + printable(fields[0]) + " is not after the previous scan's (line " +
+                  std::to_string(previous_line) + "); scan timestamps must increase");
+    }
     scan.angle_min = reader.finite_number(fields, 1, kScanFields[1]);
     scan.angle_increment = reader.finite_number(fields, 2, kScanFields[2]);
+    // Radians: a turn or more means degrees, or no scan at all.
+    constexpr double kTurn = 2 * kPi * (1 + 1e-6);
+    if (!(std::abs(scan.angle_min) <= kTurn)) {
+      reader.fail("field 2 (angle_min) " + printable(fields[1]) +
+                  " rad is more than a turn from 0 (degrees, not radians?)");
+    }
+    if (scan.angle_increment == 0) {
+      reader.fail("field 3 (angle_increment) is 0: every beam would point the same way");
+    }
+    const std::size_t beams = fields.size() - 5;
+    if (!(std::abs(scan.angle_increment) * static_cast<double>(beams - 1) <= kTurn)) {
+      reader.fail(std::to_string(beams) + " beams " + printable(fields[2]) +
+                  " rad apart span more than a turn (angle_increment in degrees, not radians?)");
+    }
     scan.range_min = reader.finite_number(fields, 3, kScanFields[3]);
     scan.range_max = reader.number(fields, 4, kScanFields[4]);
     if (scan.range_min < 0) reader.fail("field 4 (range_min) is negative");
@@ -193,22 +233,70 @@ LidarLog load_scans(const std::string& path) {
     }
     log.add(scan);
     ++scans;
+    previous_line = reader.line();
   }
   if (scans == 0)
-    throw Error(path + (reader.empty() ? ": empty scans file" : ": no scans in file"));
+    throw Error(path + (reader.empty() ? ": empty scans file"
+                                       : ": no scans in file" + reader.line_end_hint()));
   if (log.num_points() == 0) {
     throw Error(path +
-                ": no valid range in any scan (every range is nan, inf or outside "
+                ": no valid range in any scan (every range is nan, inf, 0 or outside "
                 "[range_min, range_max])");
   }
   return log;
 }
 
+namespace {
+
+// A new empty file beside `path`, named path + suffix + pid.n for the first free n (never a file
+// that was there before); its name.
+std::string create_beside(const std::string& path, const char* suffix) {
+  for (int n = 0; n < 100; ++n) {
+    const std::string name = path + suffix + std::to_string(::getpid()) + "." + std::to_string(n);
+    const int fd = ::open(name.c_str(), O_WRONLY | O_CREAT | O_EXCL, 0666);
+    if (fd >= 0) {
+      ::close(fd);
+      return name;
+    }
+    if (errno != EEXIST) break;
+  }
+  throw Error(path + ": cannot write the output here");
+}
+
+}  // namespace
+
+std::string output_target(const std::string& path) {
+  namespace fs = std::filesystem;
+  std::error_code ec;
+  fs::path target = path;
+  if (fs::is_symlink(target, ec)) {
+    const fs::path resolved = fs::weakly_canonical(target, ec);
+    if (!ec) target = resolved;
+  }
+  const fs::file_status status = fs::status(target, ec);
+  if (fs::is_directory(status)) {
+    throw Error(path + ": is a directory; expected the name of a file to write");
+  }
+  if (fs::exists(status) && !fs::is_regular_file(status)) {
+    throw Error(path + ": is not a regular file (a device or a pipe?); expected a file to write");
+  }
+  return target.string();
+}
+
+void check_writable(const std::string& path) {
+  const std::string probe = create_beside(output_target(path), ".probe.");
+  std::remove(probe.c_str());
+}
+
 void write_text_file(const std::string& path, const std::string& text) {
-  const std::string tmp = path + ".tmp." + std::to_string(::getpid());
+  const std::string target = output_target(path);
+  const std::string tmp = create_beside(target, ".tmp.");
   {
     std::ofstream out(tmp, std::ios::binary | std::ios::trunc);
-    if (!out) throw Error(path + ": cannot open for writing");
+    if (!out) {
+      std::remove(tmp.c_str());
+      throw Error(path + ": cannot open for writing");
+    }
     out << text;
     out.flush();
     if (!out) {
@@ -216,7 +304,7 @@ void write_text_file(const std::string& path, const std::string& text) {
       throw Error(path + ": write failed");
     }
   }
-  if (std::rename(tmp.c_str(), path.c_str()) != 0) {
+  if (std::rename(tmp.c_str(), target.c_str()) != 0) {
     std::remove(tmp.c_str());
     throw Error(path + ": cannot move the written file into place");
   }

@@ -11,7 +11,7 @@
 namespace rqecal {
 
 bool LaserScan::is_return(double range) const {
-  return std::isfinite(range) && range >= range_min && range <= range_max;
+  return std::isfinite(range) && range > 0 && range >= range_min && range <= range_max;
 }
 
 void LidarLog::add(const LaserScan& scan) {

@@ -2,6 +2,7 @@
 #include <gtest/gtest.h>
 
 #include <cmath>
+#include <filesystem>
 #include <fstream>
 #include <random>
 
@@ -83,12 +84,13 @@ TEST(Scans, ParsesBeamsAndDropsNoReturns) {
   const std::string path =
       write_temp("good_scans.txt",
                  "# t amin ainc rmin rmax ranges\n"
-                 "2.0 -1.5707963267948966 1.5707963267948966 0.1 10 1 nan 3 inf 0.05 11 -inf\n");
+                 "2.0 -1.5707963267948966 0.5235987755982988 0 10 1 nan 3 inf 0 11 -inf\n");
   const LidarLog log = load_scans(path);
   ASSERT_EQ(log.num_scans(), 1u);
-  ASSERT_EQ(log.num_points(), 2u);  // beams 0 (1 m at -90 deg) and 2 (3 m at +90 deg)
+  // Beams 0 (1 m at -90 deg) and 2 (3 m at -30 deg); a range of 0 is no return either.
+  ASSERT_EQ(log.num_points(), 2u);
   EXPECT_NEAR((log.points_L[0] - Eigen::Vector3d(0, -1, 0)).norm(), 0, 1e-15);
-  EXPECT_NEAR((log.points_L[1] - Eigen::Vector3d(0, 3, 0)).norm(), 0, 1e-15);
+  EXPECT_NEAR((log.points_L[1] - Eigen::Vector3d(3 * std::sqrt(0.75), -1.5, 0)).norm(), 0, 1e-14);
   EXPECT_EQ(log.scan_begin, (std::vector<std::size_t>{0, 2}));
 }
 
@@ -111,6 +113,43 @@ TEST(Scans, BadInputNamesFileLineAndProblem) {
             std::string::npos);
   EXPECT_NE(scan_error(std::string("\xff\xd8\xff\xe0 garbage\n")).find(":1: binary"),
             std::string::npos);
+}
+
+TEST(Scans, RefuseWhatNoLidarRecords) {
+  const std::string good = "0 0 0.01 0.1 30 1 2 3\n";
+  // Scans out of order or twice, as poses are refused.
+  EXPECT_NE(scan_error(good + "1 0 0.01 0.1 30 1\n" + good)
+                .find("scans.txt:3: timestamp 0 is not after the previous scan's (line 2)"),
+            std::string::npos);
+  EXPECT_NE(scan_error(good + good).find(":2: timestamp"), std::string::npos);
+  // Beams that all point one way, span more than a turn, or start more than a turn out.
+  EXPECT_NE(scan_error("0 0 0 0.1 30 1 2 3\n").find(":1: field 3 (angle_increment) is 0"),
+            std::string::npos);
+  EXPECT_NE(scan_error("0 -2 0.5 0.1 30 1 2 3 4 5 6 7 8 9 10 11 12 13 14\n")
+                .find(":1: 14 beams 0.5 rad apart span more than a turn"),
+            std::string::npos);
+  EXPECT_EQ(scan_error("0 3 -0.5 0.1 30 1 2 3 4 5 6 7 8 9 10 11 12 13\n"), "");  // 6 rad, clockwise
+  EXPECT_NE(scan_error("0 -135 0.25 0.1 30 1 2 3\n").find("(angle_min) -135 rad is more than"),
+            std::string::npos);
+  // Every range 0 (no return) with range_min 0.
+  EXPECT_NE(scan_error("0 0 0.01 0 30 0 0 0\n").find("no valid range"), std::string::npos);
+}
+
+TEST(Inputs, SignsDirectoriesAndLongFieldsGetClearErrors) {
+  EXPECT_NE(pose_error("0 +-1 0 0 0 0 0 1\n").find(":1: field 2 (tx): '+-1' is not a number"),
+            std::string::npos);
+  EXPECT_EQ(pose_error("0 +1 0 0 0 0 0 1\n"), "");
+  EXPECT_NE(pose_error("# t tx ty tz qx qy qz qw\r0 0 0 0 0 0 0 1\r").find("CR alone"),
+            std::string::npos);
+  const std::string dir = ::testing::TempDir();
+  EXPECT_NE(error_of(load_tum_poses, dir).find(": is a directory, not a poses file"),
+            std::string::npos);
+  EXPECT_NE(error_of(load_scans, dir).find(": is a directory, not a scans file"),
+            std::string::npos);
+  // A 5000-digit number is quoted by its first 40 characters.
+  const std::string error = pose_error("0 1" + std::string(5000, '0') + " 0 0 0 0 0 1\n");
+  EXPECT_NE(error.find("' is out of range"), std::string::npos);
+  EXPECT_LT(error.size(), 200u);
 }
 
 TEST(Scans, ThinnedKeepsEveryKthReturnOfEachScan) {
@@ -207,4 +246,38 @@ TEST(Writers, RoundTripAndLeaveNoTemporaryFile) {
   write_scans(scan_path, {scan});
   EXPECT_EQ(load_scans(scan_path).num_points(), 2u);
   EXPECT_THROW(write_text_file("/nonexistent/dir/out.json", "{}"), Error);
+}
+
+TEST(Writers, WriteThroughLinksAndRefuseWhatIsNoFile) {
+  namespace fs = std::filesystem;
+  const fs::path dir = fs::path(::testing::TempDir()) / "rqecal_writers";
+  fs::remove_all(dir);
+  fs::create_directories(dir);
+  // A link to the file is kept, and the file it names is written.
+  const fs::path target = dir / "target.json", link = dir / "link.json";
+  std::ofstream(target) << "old";
+  fs::create_symlink(target, link);
+  write_text_file(link.string(), "new");
+  EXPECT_TRUE(fs::is_symlink(link));
+  std::ifstream in(target);
+  std::string text;
+  in >> text;
+  EXPECT_EQ(text, "new");
+  // A directory, or a device, is never replaced by a file.
+  EXPECT_THROW(write_text_file(dir.string(), "{}"), Error);
+  EXPECT_THROW(check_writable(dir.string()), Error);
+  EXPECT_THROW(check_writable("/dev/null"), Error);
+  EXPECT_TRUE(fs::is_character_file("/dev/null"));
+  // The probe is a fresh name: a user's file named like it survives.
+  const fs::path out = dir / "out.json";
+  std::ofstream(out.string() + ".probe") << "keep";
+  check_writable(out.string());
+  EXPECT_TRUE(fs::exists(out.string() + ".probe"));
+  EXPECT_FALSE(fs::exists(out));
+  std::size_t files = 0;
+  for (const auto& entry : fs::directory_iterator(dir)) {
+    files += entry.is_regular_file() && !entry.is_symlink();
+  }
+  EXPECT_EQ(files, 2u);  // target.json and out.json.probe: no temporary left
+  fs::remove_all(dir);
 }

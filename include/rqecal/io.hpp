@@ -24,5 +24,12 @@ LidarLog load_scans(const std::string& path);
 void write_tum_poses(const std::string& path, const std::vector<Pose>& poses);
 void write_scans(const std::string& path, const std::vector<LaserScan>& scans);
 void write_text_file(const std::string& path, const std::string& text);
+// Where write_text_file puts `path`: a symlink's target (the link is kept), else `path`. Throws
+// rqecal::Error where that is a directory or an existing file that is not a regular one (a
+// device, a pipe).
+std::string output_target(const std::string& path);
+// Throws rqecal::Error where write_text_file could not write `path` (output_target's checks,
+// then a file created beside it under a fresh name and removed), so that a long run fails first.
+void check_writable(const std::string& path);
 
 }  // namespace rqecal

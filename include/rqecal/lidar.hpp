@@ -16,7 +16,7 @@ struct LaserScan {
   double range_max = 0;
   std::vector<double> ranges;
 
-  // A range that is nan, inf, below range_min or above range_max is no return.
+  // A range that is nan, inf, 0, below range_min or above range_max is no return.
   bool is_return(double range) const;
 };
 
