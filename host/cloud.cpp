@@ -1,5 +1,9 @@
 #include "rqecal/cloud.hpp"
 
+#include <algorithm>
+#include <cmath>
+#include <cstdio>
+
 #include "parallel.hpp"
 #include "rqecal/error.hpp"
 
@@ -77,7 +81,11 @@ void project(const LidarLog& log, const Trajectory& trajectory, const Calibratio
 
   const Eigen::Matrix3d R_C_L = calib.R_C_L();
   const Eigen::Vector3d t_C_L = calib.t_C_L();
-  const auto fill = [&](std::size_t begin, std::size_t end) {
+  // The first scan of each half that put a point beyond kFarthest (or nan), poses.size() if
+  // none: sums of such coordinates overflow (a kd-tree's split of 1e308 and 1e308 is inf).
+  constexpr double kFarthest = 1e9;  // m: geodetic frames are within 1e7
+  std::size_t too_far[2] = {poses.size(), poses.size()};
+  const auto fill = [&](int half, std::size_t begin, std::size_t end) {
     for (std::size_t s = begin; s < end; ++s) {
       const ScanPose& pose = poses[s];
       std::size_t out = pose.first_point;
@@ -85,6 +93,12 @@ void project(const LidarLog& log, const Trajectory& trajectory, const Calibratio
            ++n, ++out) {
         const Eigen::Vector3d q = R_C_L * log.points_L[n] + t_C_L;
         cloud->p_G[out] = pose.origin + pose.R_k * q;
+        const Eigen::Vector3d& p = cloud->p_G[out];
+        if (!(std::abs(p.x()) <= kFarthest && std::abs(p.y()) <= kFarthest &&
+              std::abs(p.z()) <= kFarthest) &&
+            too_far[half] == poses.size()) {
+          too_far[half] = s;
+        }
         cloud->scan[out] = static_cast<std::uint32_t>(pose.scan);
         SymMat3 c{0, 0, 0, 0, 0, 0};
         if (!cloud->zero_covariance) {
@@ -105,7 +119,16 @@ void project(const LidarLog& log, const Trajectory& trajectory, const Calibratio
     }
   };
   // Halves of the scans: about as many points each.
-  in_two_halves(poses.size(), points >= kParallelPoints, fill);
+  in_indexed_halves(poses.size(), points >= kParallelPoints, fill);
+  const std::size_t bad = std::min(too_far[0], too_far[1]);
+  if (bad < poses.size()) {
+    char message[256];
+    std::snprintf(message, sizeof message,
+                  "the scan at t = %.9g s puts returns more than %g m from the origin: the "
+                  "calibration (x, y, z, scale) or the poses are too large",
+                  log.stamps[poses[bad].scan], kFarthest);
+    throw Error(message);
+  }
 }
 
 }  // namespace rqecal

@@ -4,6 +4,7 @@
 #include <atomic>
 #include <chrono>
 #include <cmath>
+#include <cstdio>
 #include <utility>
 
 #include "rqecal/error.hpp"
@@ -58,8 +59,16 @@ bool CostOptions::IsValid(std::string* why) const {
     return false;
   };
   const auto finite_at_least = [](double v, double low) { return v >= low && std::isfinite(v); };
-  if (!(sigma > 0) || !std::isfinite(sigma)) return bad("sigma must be positive");
-  if (!finite_at_least(radius, 0)) return bad("radius must be positive (or 0: auto)");
+  // Metres: beyond these the Gaussians under- or overflow, and no lidar is that fine or coarse.
+  constexpr double kFinest = 1e-6, kCoarsest = 1e4;
+  if (!(sigma >= kFinest && sigma <= kCoarsest)) {
+    char got[32];
+    std::snprintf(got, sizeof got, "%g", sigma);
+    return bad(std::string("sigma must be from 1e-06 to 10000 m, got ") + got);
+  }
+  if (!finite_at_least(radius, 0) || radius > kCoarsest) {
+    return bad("radius must be positive and at most 10000 m (or 0: auto)");
+  }
   if (!(radius_stddevs > 0) || !std::isfinite(radius_stddevs)) {
     return bad("radius_stddevs must be positive");
   }
@@ -256,8 +265,10 @@ CostEvaluation CostFunction::evaluate(const Calibration& calib) {
   } else {
     if (sums.pairs == 0 || !(sums.weight_sum > 0)) {
       throw Error("no point pairs within the radius from scans " +
-                  std::to_string(options_.min_scan_gap) +
-                  " or more apart: the mean cost is undefined (larger radius or smaller gap?)");
+                  std::to_string(options_.min_scan_gap) + " or more apart among the " +
+                  std::to_string(cloud_.scans_used) +
+                  " scans within the poses' time span: the mean cost is undefined (larger "
+                  "radius, smaller gap, or a longer log?)");
     }
     e.cost = -sums.pair_sum / sums.weight_sum;
     e.entropy = -std::log(-e.cost);

@@ -325,6 +325,56 @@ TEST(Cli, UnknownOptionsAndNamesAreRejected) {
   EXPECT_NE(r.code, 0);
 }
 
+// Values far outside what any log holds end in a message, never in a crash, a hang or output.
+TEST(Cli, ExtremeValuesAreRefusedNotCrashedOn) {
+  const std::string poses = temp("p3.txt", kPoses), scans = temp("s3.txt", kScans);
+  const std::string files = " --poses " + poses + " --scans " + scans;
+  for (const char* backend : {"--backend cpu", "--neighbours flann"}) {
+    const CliRun r = run("cost" + files + " --calib 1e308,0,0,0,0,0,1 " + backend);
+    EXPECT_NE(r.code, 0) << backend;
+    EXPECT_LT(r.code, 128) << "crashed: " << r.output;
+    EXPECT_NE(r.output.find("puts returns more than 1e+09 m from the origin"), std::string::npos)
+        << r.output;
+  }
+  const std::string base = "calibrate --quiet --backend cpu" + files + " --init 0,0,0,0,0,0 ";
+  const std::pair<const char*, const char*> refused[] = {
+      {"--smooth-poses nan", "--smooth-poses"},
+      {"--smooth-ranges-deg inf", "--smooth-ranges-deg"},
+      {"--skin -1", "--skin"},
+      {"--skin nan", "--skin"},
+      {"--sigma 1e-300", "sigma must be from 1e-06 to 10000 m, got 1e-300"},
+      {"--sigma 1e300", "sigma must be from"},
+      {"--radius 1e300", "radius must be positive and at most"},
+  };
+  for (const auto& [option, expect] : refused) {
+    const CliRun r = run(base + option);
+    EXPECT_NE(r.code, 0) << option;
+    EXPECT_LT(r.code, 128) << "crashed: " << r.output;
+    EXPECT_NE(r.output.find(expect), std::string::npos) << option << ": " << r.output;
+  }
+  CliRun r = run("cost --backend cpu" + files + " --calib 0x1p3,0,0,0,0,0,1");  // decimal only
+  EXPECT_NE(r.code, 0);
+  EXPECT_NE(r.output.find("x '0x1p3' is not a finite number"), std::string::npos) << r.output;
+  // An output that names a directory is refused before the search, not after it.
+  r = run(base + "--out " + ::testing::TempDir());
+  EXPECT_NE(r.code, 0);
+  EXPECT_NE(r.output.find("is a directory"), std::string::npos) << r.output;
+  EXPECT_EQ(r.output.find("cost"), std::string::npos) << r.output;
+  // sweep makes its folder only when it has something to write in it.
+  const std::string folder = ::testing::TempDir() + "/rqecal_cli_sweep_refused";
+  std::remove(folder.c_str());
+  r = run("sweep --poses " + temp("bad.txt", "0 1 2\n") + " --scans " + scans +
+          " --calib 0,0,0,0,0,0,1 --out " + folder);
+  EXPECT_NE(r.code, 0);
+  EXPECT_NE(r.output.find("expected 8 fields"), std::string::npos) << r.output;
+  EXPECT_FALSE(exists(folder));
+  // A simulation too long to hold is refused at once.
+  r = run("simulate --env room --duration 1e5 --out " + folder);
+  EXPECT_NE(r.code, 0);
+  EXPECT_NE(r.output.find("a log may hold"), std::string::npos) << r.output;
+  EXPECT_FALSE(exists(folder));
+}
+
 // --precision auto takes float for the bundled room (far under a float grid's 1 km) and double
 // where the float grid is not there to take (the cpu backend).
 TEST(Cli, AutoPrecisionTakesFloatWhereTheCloudFits) {

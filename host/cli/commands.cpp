@@ -125,11 +125,13 @@ struct CostFlags : CostModelFlags {
            "Smooth the poses first: local quartic fit in a Gaussian window of this "
            "std deviation, s (0: off). For white high-rate pose noise; use 0 with precise or "
            "low-rate poses")
+        ->check(at_least(0, "a window"))
         ->capture_default_str();
     cmd->add_option("--smooth-ranges-deg", smooth_ranges_deg,
                     "Reduce lidar range noise first: replace each range by a quadratic fit over "
                     "the returns of its scan within this many degrees either side on the same "
                     "surface (ranges within 0.15 m); 0: off")
+        ->check(at_least(0, "an angle"))
         ->capture_default_str();
     cmd->add_option("--thin", thin,
                     "Keep every k-th return of each scan, after range smoothing (1: all): about "
@@ -225,15 +227,6 @@ struct CostFlags : CostModelFlags {
     return make_backend(backend, cl);
   }
 };
-
-void check_writable(const std::string& path) {
-  const std::string probe = path + ".probe";
-  {
-    std::ofstream out(probe);
-    if (!out) throw Error(path + ": cannot write the output here");
-  }
-  std::remove(probe.c_str());
-}
 
 void print_json(const json& j) { std::printf("%s\n", j.dump(2).c_str()); }
 
@@ -349,14 +342,15 @@ void add_calibrate_command(CLI::App& app) {
                       coarse_xtol.str() + ")")
       ->capture_default_str();
   cmd->add_option(
-      "--skin", a->skin,
-      "Neighbour skin, m: the device grid (cells of radius + skin) or the FLANN pair "
-      "list (pairs within radius + skin) is kept while no point moved more than "
-      "skin/2, exactly, with the same result bits (in float, --precision, the last bits "
-      "follow the corner of the grid's build) (default: for the grid radius / 10 on "
-      "sparse clouds, under 40 pairs per point, 1.4x faster per evaluation while kept, though "
-      "BOBYQA's steps rarely keep it, and none on denser ones, where it costs more than it "
-      "saves; radius / 2 for FLANN; 0: search every evaluation)");
+         "--skin", a->skin,
+         "Neighbour skin, m: the device grid (cells of radius + skin) or the FLANN pair "
+         "list (pairs within radius + skin) is kept while no point moved more than "
+         "skin/2, exactly, with the same result bits (in float, --precision, the last bits "
+         "follow the corner of the grid's build) (default: for the grid radius / 10 on "
+         "sparse clouds, under 40 pairs per point, 1.4x faster per evaluation while kept, though "
+         "BOBYQA's steps rarely keep it, and none on denser ones, where it costs more than it "
+         "saves; radius / 2 for FLANN; 0: search every evaluation)")
+      ->check(at_least(0, "a skin"));
   cmd->add_option("--schedule", a->schedule,
                   "Coarse kernels searched first, each from the previous result: "
                   "sigma:radius[:stride],... in m, e.g. 0.2:0.6:4,0.1:0.3:2 (then "
@@ -658,14 +652,15 @@ void add_sweep_command(CLI::App& app) {
     std::string why;
     if (!options.IsValid(&why)) throw Error(why);
     require_gnuplot();
-    std::error_code ec;
-    std::filesystem::create_directories(a->out, ec);
-    if (ec) throw Error(a->out + ": cannot create the output folder: " + ec.message());
     CostOptions cost_options;
     const Trajectory trajectory = flags->load_poses(&cost_options);
     const LidarLog log = flags->load_lidar();
     CostFunction cost(log, trajectory, cost_options, flags->make());
     const auto samples = sweep(cost, centre, options);
+    // The folder only once there is something to write in it.
+    std::error_code ec;
+    std::filesystem::create_directories(a->out, ec);
+    if (ec) throw Error(a->out + ": cannot create the output folder: " + ec.message());
 
     // offset in display units: mm, degrees, percent, milliseconds
     auto display = [](int p, double offset) {

@@ -8,6 +8,8 @@
 namespace rqecal::cli {
 
 bool parse_finite(const std::string& text, double* value) {
+  // Decimal only, as the input files take numbers (std::stod would take hex too).
+  if (text.find_first_of("xX") != std::string::npos) return false;
   std::size_t used = 0;
   try {
     *value = std::stod(text, &used);
@@ -41,10 +43,7 @@ std::optional<PlaneRefinementReport> refine_or_keep(
   }
 }
 
-namespace {
-
-// A flag's value: a finite number of at least `low` (or "auto").
-CLI::Validator at_least(double low, const std::string& what, bool or_auto = false) {
+CLI::Validator at_least(double low, const std::string& what, bool or_auto) {
   return CLI::Validator(
       [=](std::string& v) {
         double x = 0;
@@ -54,8 +53,6 @@ CLI::Validator at_least(double low, const std::string& what, bool or_auto = fals
       },
       "");
 }
-
-}  // namespace
 
 void CostModelFlags::add(CLI::App* cmd) {
   cmd->add_option("--cost", cost,

@@ -16,6 +16,9 @@ namespace rqecal::cli {
 
 // The whole of `text` as one finite number.
 bool parse_finite(const std::string& text, double* value);
+// A flag's value: a finite number of at least `low` (or "auto" with or_auto); `what` names it
+// in the message.
+CLI::Validator at_least(double low, const std::string& what, bool or_auto = false);
 // `v` as printf's %g writes it, for help and notes.
 std::string format_g(double v);
 // Whether --refine `mode` refines on planes: planes, or auto where the poses are smoothed

@@ -2,6 +2,7 @@
 // quadratic entropy of the world point cloud.
 #include <cstdio>
 #include <exception>
+#include <new>
 
 #include "cli/commands.hpp"
 #include "rqecal/error.hpp"
@@ -24,6 +25,11 @@ int main(int argc, char** argv) {
     return app.exit(e);
   } catch (const rqecal::Error& e) {
     std::fprintf(stderr, "rqecal: error: %s\n", e.what());
+    return 1;
+  } catch (const std::bad_alloc&) {
+    std::fprintf(stderr,
+                 "rqecal: error: out of memory: the log holds more returns or point pairs than "
+                 "fit here (keep fewer returns with --thin, or a smaller --radius)\n");
     return 1;
   } catch (const std::exception& e) {
     std::fprintf(stderr, "rqecal: unexpected error: %s\n", e.what());

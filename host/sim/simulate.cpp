@@ -26,6 +26,9 @@ constexpr double kInf = std::numeric_limits<double>::infinity();
 constexpr double kTwoPi = 2 * kPi;
 constexpr double kHitEps = 1e-9;    // a hit must lie this far along the beam, m
 constexpr int kMaxBeams = 100000;   // per scan; guards against a beam_step typed in degrees
+// A log's most returns and poses: an hour of a 961-beam 40 Hz lidar is 1.4e8 returns, a day at
+// 100 Hz 8.6e6 poses. Beyond them a typed rate or duration would fill the memory for hours.
+constexpr double kMaxReturns = 1.5e8, kMaxPoses = 1e7;
 constexpr double kClearance = 1.5;  // m between the platform's reach and the geometry
 
 // ---- Random numbers ----
@@ -696,6 +699,15 @@ bool SimOptions::IsValid(std::string* why) const {
     return fail("range_noise must be >= 0 m, got " + num(range_noise));
   }
   if (!positive(pose_rate)) return fail("pose_rate must be > 0 Hz, got " + num(pose_rate));
+  const double returns = duration * lidar_rate * (field_of_view / beam_step + 1);
+  if (returns > kMaxReturns) {
+    return fail("duration x lidar_rate x beams per scan is " + num(returns) +
+                " returns, more than the " + num(kMaxReturns) + " a log may hold");
+  }
+  if (duration * pose_rate > kMaxPoses) {
+    return fail("duration x pose_rate is " + num(duration * pose_rate) + " poses, more than the " +
+                num(kMaxPoses) + " a log may hold");
+  }
   if (!non_negative(pose_noise_pos)) {
     return fail("pose_noise_pos must be >= 0 m, got " + num(pose_noise_pos));
   }
