@@ -352,9 +352,17 @@ TEST(Cli, ExtremeValuesAreRefusedNotCrashedOn) {
     EXPECT_LT(r.code, 128) << "crashed: " << r.output;
     EXPECT_NE(r.output.find(expect), std::string::npos) << option << ": " << r.output;
   }
-  CliRun r = run("cost --backend cpu" + files + " --calib 0x1p3,0,0,0,0,0,1");  // decimal only
-  EXPECT_NE(r.code, 0);
-  EXPECT_NE(r.output.find("x '0x1p3' is not a finite number"), std::string::npos) << r.output;
+  const std::pair<const char*, const char*> calibrations[] = {
+      {"0x1p3,0,0,0,0,0,1", "x '0x1p3' is not a finite number"},  // decimal only
+      {"0,0,0,0,0,0,1e-300", "--calib: scale must be from 1e-06 to 1e+06"},
+      {"0,0,0,1e300,0,0,1", "--calib: roll '1e300' is more than a turn"},
+  };
+  CliRun r;
+  for (const auto& [calib, expect] : calibrations) {
+    r = run("cost --backend cpu" + files + " --calib " + calib);
+    EXPECT_NE(r.code, 0) << calib;
+    EXPECT_NE(r.output.find(expect), std::string::npos) << calib << ": " << r.output;
+  }
   // An output that names a directory is refused before the search, not after it.
   r = run(base + "--out " + ::testing::TempDir());
   EXPECT_NE(r.code, 0);

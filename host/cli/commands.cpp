@@ -60,7 +60,17 @@ Calibration parse_calibration(const std::string& flag, const std::string& text,
     v[i] = value;
   }
   if (!(v[kScale] > 0)) throw Error(flag + ": scale must be positive");
-  for (int p = kRoll; p <= kYaw; ++p) v[p] = deg2rad(v[p]);
+  // Beyond these the numbers are typos (a scale of 1e-300 collapses the cloud to a point).
+  if (!(v[kScale] >= 1e-6 && v[kScale] <= 1e6)) {
+    throw Error(flag + ": scale must be from 1e-06 to 1e+06 metres per egomotion unit");
+  }
+  for (int p = kRoll; p <= kYaw; ++p) {
+    if (!(std::abs(v[p]) <= 360)) {
+      throw Error(flag + ": " + param_name(p) + " '" + items[p] +
+                  "' is more than a turn (degrees, within +-360)");
+    }
+    v[p] = deg2rad(v[p]);
+  }
   return Calibration::from_array(v);
 }
 
