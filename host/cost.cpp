@@ -120,7 +120,7 @@ void require_overlap(const WorldCloud& cloud, const LidarLog& log, const Traject
   char buf[256];
   std::snprintf(buf, sizeof buf,
                 "no scan lies within the pose time span [%.6f, %.6f] s (scan stamps %.6f to "
-                "%.6f s, time offset %.6f s)",
+                "%.6f s, time offset %.6g s)",
                 trajectory.begin_time(), trajectory.end_time(),
                 log.num_scans() ? log.stamps.front() : 0.0,
                 log.num_scans() ? log.stamps.back() : 0.0, calib.time_offset);

@@ -376,10 +376,14 @@ TEST(Cli, ExtremeValuesAreRefusedNotCrashedOn) {
   EXPECT_NE(r.code, 0);
   EXPECT_NE(r.output.find("expected 8 fields"), std::string::npos) << r.output;
   EXPECT_FALSE(exists(folder));
-  // A simulation too long to hold is refused at once.
+  // A simulation too long to hold, or its clocks further apart than it lasts, is refused at
+  // once.
   r = run("simulate --env room --duration 1e5 --out " + folder);
   EXPECT_NE(r.code, 0);
   EXPECT_NE(r.output.find("a log may hold"), std::string::npos) << r.output;
+  r = run("simulate --env room --duration 2 --time-offset 1e300 --out " + folder);
+  EXPECT_NE(r.code, 0);
+  EXPECT_NE(r.output.find("time offset must be within +-100 s"), std::string::npos) << r.output;
   EXPECT_FALSE(exists(folder));
 }
 

@@ -29,6 +29,7 @@ constexpr int kMaxBeams = 100000;   // per scan; guards against a beam_step type
 // A log's most returns and poses: an hour of a 961-beam 40 Hz lidar is 1.4e8 returns, a day at
 // 100 Hz 8.6e6 poses. Beyond them a typed rate or duration would fill the memory for hours.
 constexpr double kMaxReturns = 1.5e8, kMaxPoses = 1e7;
+constexpr double kMaxTimeOffset = 100;  // s; the poses run past each end of the log by it
 constexpr double kClearance = 1.5;  // m between the platform's reach and the geometry
 
 // ---- Random numbers ----
@@ -699,6 +700,10 @@ bool SimOptions::IsValid(std::string* why) const {
     return fail("range_noise must be >= 0 m, got " + num(range_noise));
   }
   if (!positive(pose_rate)) return fail("pose_rate must be > 0 Hz, got " + num(pose_rate));
+  if (!(std::abs(truth.time_offset) <= kMaxTimeOffset)) {
+    return fail("the time offset must be within +-" + num(kMaxTimeOffset) + " s, got " +
+                num(truth.time_offset));
+  }
   const double returns = duration * lidar_rate * (field_of_view / beam_step + 1);
   if (returns > kMaxReturns) {
     return fail("duration x lidar_rate x beams per scan is " + num(returns) +
