@@ -81,7 +81,7 @@ bool CostOptions::IsValid(std::string* why) const {
       {"plane_normal_radius", plane_normal_radius},
       {"plane_flatness_radius", plane_flatness_radius}};
   for (const auto& [name, value] : non_negative) {
-    if (!finite_at_least(value, 0)) return bad(std::string(name) + " must not be negative");
+    if (!finite_at_least(value, 0)) return bad(std::string(name) + " must be finite and >= 0");
   }
   if (plane_kernel && plane_smear > 0) {
     return bad("plane_kernel and plane_smear exclude each other");

@@ -3,14 +3,17 @@
 #include <fcntl.h>
 #include <unistd.h>
 
+#include <algorithm>
 #include <cerrno>
 #include <charconv>
 #include <cmath>
 #include <cstdio>
+#include <cstring>
 #include <filesystem>
 #include <fstream>
 #include <sstream>
 #include <string_view>
+#include <vector>
 
 #include "rqecal/error.hpp"
 #include "rqecal/geometry.hpp"
@@ -18,6 +21,20 @@
 namespace rqecal {
 namespace {
 
+// A byte no text file of ours holds: control characters but tab, CR and LF, and non-ASCII.
+bool is_binary(char c) {
+  const auto u = static_cast<unsigned char>(c);
+  return (u < 0x20 && c != '\t' && c != '\r' && c != '\n') || u >= 0x7f;
+}
+
+std::string hex_byte(unsigned value) {
+  char buf[8];
+  std::snprintf(buf, sizeof buf, "%02x", value);
+  return buf;
+}
+
+// The whole file, read in blocks: binary data is refused in the first block (with its line), so
+// that a device such as /dev/zero is not read until the memory is gone.
 std::string read_file(const std::string& path, const char* what) {
   std::error_code ec;
   if (std::filesystem::is_directory(path, ec)) {
@@ -25,10 +42,27 @@ std::string read_file(const std::string& path, const char* what) {
   }
   std::ifstream in(path, std::ios::binary);
   if (!in) throw Error(path + ": cannot open " + what + " file");
-  std::ostringstream buffer;
-  buffer << in.rdbuf();
+  std::string text;
+  constexpr std::size_t kBlock = 1 << 20;
+  std::vector<char> block(kBlock);
+  bool first = true;
+  while (in) {
+    in.read(block.data(), static_cast<std::streamsize>(kBlock));
+    const auto got = static_cast<std::size_t>(in.gcount());
+    if (first) {
+      const auto bad =
+          std::find_if(block.begin(), block.begin() + static_cast<std::ptrdiff_t>(got), is_binary);
+      if (bad != block.begin() + static_cast<std::ptrdiff_t>(got)) {
+        const auto line = 1 + std::count(block.begin(), bad, '\n');
+        throw Error(path + ":" + std::to_string(line) + ": binary or non-ASCII data (byte 0x" +
+                    hex_byte(static_cast<unsigned char>(*bad)) + "); expected a text file");
+      }
+      first = false;
+    }
+    text.append(block.data(), got);
+  }
   if (in.bad()) throw Error(path + ": read error");
-  return buffer.str();
+  return text;
 }
 
 // A field as messages quote it: at most 40 characters.
@@ -93,6 +127,17 @@ class LineReader {
     return value;
   }
 
+  // Field `index` as a timestamp in seconds: finite, and not nanoseconds or microseconds since
+  // the epoch (1e11 s is the year 5138).
+  double stamp(const std::vector<std::string_view>& fields, std::size_t index) const {
+    const double value = finite_number(fields, index, "timestamp");
+    if (!(std::abs(value) <= 1e11)) {
+      fail("field " + std::to_string(index + 1) + " (timestamp) " + printable(fields[index]) +
+           " is beyond 1e11 s (nanoseconds or microseconds? expected seconds)");
+    }
+    return value;
+  }
+
   const std::string& path() const { return path_; }
   int line() const { return line_; }
   bool empty() const { return text_.empty(); }
@@ -106,9 +151,9 @@ class LineReader {
  private:
   void check_text(std::string_view line) const {
     for (const char c : line) {
-      const auto u = static_cast<unsigned char>(c);
-      if ((u < 0x20 && c != '\t' && c != '\r') || u >= 0x7f) {
-        fail("binary or non-ASCII data (byte 0x" + hex(u) + "); expected a text file");
+      if (is_binary(c)) {
+        fail("binary or non-ASCII data (byte 0x" + hex_byte(static_cast<unsigned char>(c)) +
+             "); expected a text file");
       }
     }
   }
@@ -128,12 +173,6 @@ class LineReader {
       }
       if (i > start) fields->push_back(line.substr(start, i - start));
     }
-  }
-
-  static std::string hex(unsigned value) {
-    char buf[8];
-    std::snprintf(buf, sizeof buf, "%02x", value);
-    return buf;
   }
 
   std::string path_;
@@ -159,7 +198,8 @@ Trajectory load_tum_poses(const std::string& path) {
                   std::to_string(fields.size()));
     }
     double v[8];
-    for (int i = 0; i < 8; ++i) v[i] = reader.finite_number(fields, i, kPoseFields[i]);
+    v[0] = reader.stamp(fields, 0);
+    for (int i = 1; i < 8; ++i) v[i] = reader.finite_number(fields, i, kPoseFields[i]);
     Pose pose;
     pose.stamp = v[0];
     pose.t_G_C = {v[1], v[2], v[3]};
@@ -200,7 +240,7 @@ LidarLog load_scans(const std::string& path) {
           std::to_string(fields.size()));
     }
     const double previous_stamp = scan.stamp;
-    scan.stamp = reader.finite_number(fields, 0, kScanFields[0]);
+    scan.stamp = reader.stamp(fields, 0);
     if (scans > 0 && !(scan.stamp > previous_stamp)) {
       reader.fail("timestamp " + printable(fields[0]) + " is not after the previous scan's (line " +
                   std::to_string(previous_line) + "); scan timestamps must increase");
@@ -251,6 +291,7 @@ namespace {
 // A new empty file beside `path`, named path + suffix + pid.n for the first free n (never a file
 // that was there before); its name.
 std::string create_beside(const std::string& path, const char* suffix) {
+  int error = 0;
   for (int n = 0; n < 100; ++n) {
     const std::string name = path + suffix + std::to_string(::getpid()) + "." + std::to_string(n);
     const int fd = ::open(name.c_str(), O_WRONLY | O_CREAT | O_EXCL, 0666);
@@ -258,9 +299,10 @@ std::string create_beside(const std::string& path, const char* suffix) {
       ::close(fd);
       return name;
     }
-    if (errno != EEXIST) break;
+    error = errno;
+    if (error != EEXIST) break;
   }
-  throw Error(path + ": cannot write the output here");
+  throw Error(path + ": cannot write the output here (" + std::strerror(error) + ")");
 }
 
 }  // namespace
@@ -268,17 +310,24 @@ std::string create_beside(const std::string& path, const char* suffix) {
 std::string output_target(const std::string& path) {
   namespace fs = std::filesystem;
   std::error_code ec;
+  // Links followed one by one, so that one naming a file not yet there is written through too.
   fs::path target = path;
-  if (fs::is_symlink(target, ec)) {
-    const fs::path resolved = fs::weakly_canonical(target, ec);
-    if (!ec) target = resolved;
+  for (int hops = 0; fs::is_symlink(fs::symlink_status(target, ec)); ++hops) {
+    const fs::path next = fs::read_symlink(target, ec);
+    if (ec || hops == 40) throw Error(path + ": is a symbolic link that leads nowhere (a loop?)");
+    target = next.is_absolute() ? next : target.parent_path() / next;
   }
   const fs::file_status status = fs::status(target, ec);
   if (fs::is_directory(status)) {
     throw Error(path + ": is a directory; expected the name of a file to write");
   }
-  if (fs::exists(status) && !fs::is_regular_file(status)) {
-    throw Error(path + ": is not a regular file (a device or a pipe?); expected a file to write");
+  if (fs::exists(status)) {
+    if (!fs::is_regular_file(status)) {
+      throw Error(path + ": is not a regular file (a device or a pipe?); expected a file to write");
+    }
+    if (::access(target.c_str(), W_OK) != 0) {
+      throw Error(path + ": cannot be written (" + std::strerror(errno) + ")");
+    }
   }
   return target.string();
 }
@@ -291,6 +340,12 @@ void check_writable(const std::string& path) {
 void write_text_file(const std::string& path, const std::string& text) {
   const std::string target = output_target(path);
   const std::string tmp = create_beside(target, ".tmp.");
+  // A file replaced keeps its permissions.
+  std::error_code ec;
+  const auto status = std::filesystem::status(target, ec);
+  if (!ec && std::filesystem::exists(status)) {
+    std::filesystem::permissions(tmp, status.permissions(), ec);
+  }
   {
     std::ofstream out(tmp, std::ios::binary | std::ios::trunc);
     if (!out) {

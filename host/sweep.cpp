@@ -13,7 +13,7 @@ bool SweepOptions::IsValid(std::string* why) const {
     return bad("sweep half-widths must be positive");
   }
   if (!(scale < 1)) return bad("the scale sweep must stay below 100 %");
-  if (steps < 2) return bad("steps must be at least 2");
+  if (steps < 2 || steps > 10000) return bad("steps must be from 2 to 10000");
   return true;
 }
 

@@ -345,6 +345,8 @@ TEST(Cli, ExtremeValuesAreRefusedNotCrashedOn) {
       {"--sigma 1e-300", "sigma must be from 1e-06 to 10000 m, got 1e-300"},
       {"--sigma 1e300", "sigma must be from"},
       {"--radius 1e300", "radius must be positive and at most"},
+      {"--pose-sigma-pos inf", "pose_sigma_pos must be finite and >= 0"},
+      {"--out ''", "--out: expected a name, got none"},
   };
   for (const auto& [option, expect] : refused) {
     const CliRun r = run(base + option);
@@ -356,6 +358,7 @@ TEST(Cli, ExtremeValuesAreRefusedNotCrashedOn) {
       {"0x1p3,0,0,0,0,0,1", "x '0x1p3' is not a finite number"},  // decimal only
       {"0,0,0,0,0,0,1e-300", "--calib: scale must be from 1e-06 to 1e+06"},
       {"0,0,0,1e300,0,0,1", "--calib: roll '1e300' is more than a turn"},
+      {"0,0,0,0,0,0,1,", "--calib: expected 7 comma-separated numbers"},  // a trailing comma
   };
   CliRun r;
   for (const auto& [calib, expect] : calibrations) {
@@ -381,6 +384,16 @@ TEST(Cli, ExtremeValuesAreRefusedNotCrashedOn) {
   r = run("simulate --env room --duration 1e5 --out " + folder);
   EXPECT_NE(r.code, 0);
   EXPECT_NE(r.output.find("a log may hold"), std::string::npos) << r.output;
+  r = run("simulate --env room --duration 0.01 --out " + folder);  // less than 2 scans
+  EXPECT_NE(r.code, 0);
+  EXPECT_NE(r.output.find("2 or more scans"), std::string::npos) << r.output;
+  r = run("simulate --env room --duration 2 --beam-deg 200 --fov-deg 240 --out " + folder);
+  EXPECT_NE(r.code, 0);
+  EXPECT_NE(r.output.find("at most half the field of view"), std::string::npos) << r.output;
+  r = run("sweep --poses " + poses + " --scans " + scans +
+          " --calib 0,0,0,0,0,0,1 --steps 1000000 --out " + folder);
+  EXPECT_NE(r.code, 0);
+  EXPECT_NE(r.output.find("steps must be from 2 to 10000"), std::string::npos) << r.output;
   r = run("simulate --env room --duration 2 --time-offset 1e300 --out " + folder);
   EXPECT_NE(r.code, 0);
   EXPECT_NE(r.output.find("time offset must be within +-100 s"), std::string::npos) << r.output;

@@ -146,6 +146,14 @@ TEST(Inputs, SignsDirectoriesAndLongFieldsGetClearErrors) {
             std::string::npos);
   EXPECT_NE(error_of(load_scans, dir).find(": is a directory, not a scans file"),
             std::string::npos);
+  // Stamps in nanoseconds since the epoch are refused, seconds since it are taken.
+  EXPECT_NE(pose_error("1734567890123456789 0 0 0 0 0 0 1\n").find("beyond 1e11 s (nanoseconds"),
+            std::string::npos);
+  EXPECT_EQ(pose_error("1734567890.123456 0 0 0 0 0 0 1\n"), "");
+  EXPECT_NE(scan_error("1734567890123456789 0 0.01 0.1 30 1\n").find(":1: field 1 (timestamp)"),
+            std::string::npos);
+  // A device that never ends is refused at its first block, not read until the memory is gone.
+  EXPECT_NE(error_of(load_tum_poses, "/dev/zero").find("/dev/zero:1: binary"), std::string::npos);
   // A 5000-digit number is quoted by its first 40 characters.
   const std::string error = pose_error("0 1" + std::string(5000, '0') + " 0 0 0 0 0 1\n");
   EXPECT_NE(error.find("' is out of range"), std::string::npos);
@@ -268,6 +276,22 @@ TEST(Writers, WriteThroughLinksAndRefuseWhatIsNoFile) {
   EXPECT_THROW(check_writable(dir.string()), Error);
   EXPECT_THROW(check_writable("/dev/null"), Error);
   EXPECT_TRUE(fs::is_character_file("/dev/null"));
+  // A link to a file not yet there is written through, a loop refused; a file replaced keeps its
+  // permissions, and one that may not be written is not replaced.
+  const fs::path dangling = dir / "dangling.json", loop = dir / "loop.json";
+  fs::create_symlink("made_by_link.json", dangling);
+  write_text_file(dangling.string(), "made");
+  EXPECT_TRUE(fs::is_symlink(dangling));
+  EXPECT_TRUE(fs::is_regular_file(dir / "made_by_link.json"));
+  fs::create_symlink("loop.json", loop);
+  EXPECT_THROW(write_text_file(loop.string(), "{}"), Error);
+  EXPECT_TRUE(fs::is_symlink(loop));
+  fs::permissions(target, fs::perms::owner_read | fs::perms::owner_write);
+  write_text_file(target.string(), "again");
+  EXPECT_EQ(fs::status(target).permissions(), fs::perms::owner_read | fs::perms::owner_write);
+  fs::remove(dangling);
+  fs::remove(loop);
+  fs::remove(dir / "made_by_link.json");
   // The probe is a fresh name: a user's file named like it survives.
   const fs::path out = dir / "out.json";
   std::ofstream(out.string() + ".probe") << "keep";

@@ -36,6 +36,7 @@ std::vector<std::string> split_list(const std::string& text) {
     const auto b = item.find_first_not_of(" \t"), e = item.find_last_not_of(" \t");
     items.push_back(b == std::string::npos ? "" : item.substr(b, e - b + 1));
   }
+  if (!text.empty() && text.back() == ',') items.push_back("");  // getline drops it
   return items;
 }
 
@@ -322,7 +323,7 @@ void add_calibrate_command(CLI::App& app) {
   cmd->add_option("--fix", a->fix,
                   "Hold these at their initial values, comma-separated: x, y, z, roll, pitch, yaw, "
                   "scale");
-  cmd->add_option("--out", a->out, "Write the result as JSON here");
+  cmd->add_option("--out", a->out, "Write the result as JSON here")->check(a_name());
   cmd->add_option("--max-translation", a->options.max_translation,
                   "Search box half-width for x, y, z, m")
       ->capture_default_str();
@@ -636,7 +637,9 @@ void add_sweep_command(CLI::App& app) {
       ->required();
   cmd->add_option("--time-offset", a->time_offset, "Time offset at the centre, s")
       ->capture_default_str();
-  cmd->add_option("--out", a->out, "Output folder: sweep.csv and sweep.png")->required();
+  cmd->add_option("--out", a->out, "Output folder: sweep.csv and sweep.png")
+      ->required()
+      ->check(a_name());
   cmd->add_option("--steps", a->options.steps, "Samples per parameter")->capture_default_str();
   cmd->add_option("--span-translation", a->options.translation, "Half-width for x, y, z, m")
       ->capture_default_str();
@@ -747,7 +750,9 @@ void add_simulate_command(CLI::App& app) {
                   "trajectory and draws new noise")
       ->capture_default_str();
   cmd->add_option("--duration", o->duration, "Log length, s")->capture_default_str();
-  cmd->add_option("--out", *out, "Output folder (poses.txt, scans.txt, truth.json)")->required();
+  cmd->add_option("--out", *out, "Output folder (poses.txt, scans.txt, truth.json)")
+      ->required()
+      ->check(a_name());
   cmd->add_option("--truth", *truth, "True calibration x,y,z,roll,pitch,yaw,scale (m, deg)");
   cmd->add_option("--time-offset", *time_offset, "True time offset, s")->capture_default_str();
   cmd->add_option("--lidar-rate", o->lidar_rate, "Scans per second, Hz")->capture_default_str();

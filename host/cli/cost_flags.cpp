@@ -19,6 +19,11 @@ bool parse_finite(const std::string& text, double* value) {
   return used > 0 && used == text.size() && std::isfinite(*value);
 }
 
+CLI::Validator a_name() {
+  return CLI::Validator(
+      [](std::string& v) { return v.empty() ? std::string("expected a name, got none") : ""; }, "");
+}
+
 std::string format_g(double v) {
   char text[32];
   std::snprintf(text, sizeof text, "%g", v);

@@ -19,6 +19,8 @@ bool parse_finite(const std::string& text, double* value);
 // A flag's value: a finite number of at least `low` (or "auto" with or_auto); `what` names it
 // in the message.
 CLI::Validator at_least(double low, const std::string& what, bool or_auto = false);
+// A flag's value: a path that is not empty.
+CLI::Validator a_name();
 // `v` as printf's %g writes it, for help and notes.
 std::string format_g(double v);
 // Whether --refine `mode` refines on planes: planes, or auto where the poses are smoothed

@@ -643,6 +643,7 @@ class Motion {
 
 std::string num(double v) {
   std::ostringstream s;
+  s.precision(10);
   s << v;
   return s.str();
 }
@@ -685,9 +686,13 @@ bool SimOptions::IsValid(std::string* why) const {
   if (!positive(duration)) return fail("duration must be > 0 s, got " + num(duration));
   if (!positive(lidar_rate)) return fail("lidar_rate must be > 0 Hz, got " + num(lidar_rate));
   if (!positive(field_of_view) || field_of_view > kTwoPi + 1e-9) {
-    return fail("field_of_view must be in (0, 2 pi] rad, got " + num(field_of_view));
+    return fail("field_of_view must be in (0, 360] deg, got " + num(field_of_view * 180 / kPi) +
+                " deg");
   }
   if (!positive(beam_step)) return fail("beam_step must be > 0 rad, got " + num(beam_step));
+  if (beam_step > field_of_view / 2) {
+    return fail("beam_step must be at most half the field of view (three beams a scan)");
+  }
   if (field_of_view / beam_step >= kMaxBeams) {
     return fail("beam_step " + num(beam_step) + " rad gives more than " +
                 std::to_string(kMaxBeams) + " beams per scan (radians, not degrees?)");
@@ -703,6 +708,11 @@ bool SimOptions::IsValid(std::string* why) const {
   if (!(std::abs(truth.time_offset) <= kMaxTimeOffset)) {
     return fail("the time offset must be within +-" + num(kMaxTimeOffset) + " s, got " +
                 num(truth.time_offset));
+  }
+  if (duration * lidar_rate < 2 || duration * pose_rate < 2) {
+    return fail(
+        "duration x lidar_rate and duration x pose_rate must each give 2 or more scans "
+        "and poses");
   }
   const double returns = duration * lidar_rate * (field_of_view / beam_step + 1);
   if (returns > kMaxReturns) {
