@@ -85,8 +85,8 @@ void CostModelFlags::add(CLI::App* cmd) {
       ->capture_default_str();
   cmd->add_option("--sigma", options.sigma, "Kernel standard deviation, m")->capture_default_str();
   cmd->add_option("--radius", options.radius,
-                  "Neighbour radius, m (default: 3 x the largest standard deviation of a pair "
-                  "kernel, sqrt(2 sigma^2 + 2 max lambda(Sigma_i)))");
+                  "Neighbour radius, m (default, or 0: 3 x the largest standard deviation of a "
+                  "pair kernel, sqrt(2 sigma^2 + 2 max lambda(Sigma_i)))");
   cmd->add_option("--pose-sigma-pos", options.pose_sigma_pos,
                   "Pose position standard deviation, egomotion units")
       ->capture_default_str();
