@@ -1,6 +1,7 @@
 #include "rqecal/io.hpp"
 
 #include <fcntl.h>
+#include <sys/stat.h>
 #include <unistd.h>
 
 #include <algorithm>
@@ -288,21 +289,29 @@ LidarLog load_scans(const std::string& path) {
 
 namespace {
 
-// A new empty file beside `path`, named path + suffix + pid.n for the first free n (never a file
-// that was there before); its name.
-std::string create_beside(const std::string& path, const char* suffix) {
+// A new file beside `target`, named target + suffix + pid.n for the first free n (never a file
+// that was there before), open for writing; its name in *name. `path` (what the user named)
+// goes in the message.
+int create_beside(const std::string& path, const std::string& target, const char* suffix,
+                  std::string* name) {
   int error = 0;
   for (int n = 0; n < 100; ++n) {
-    const std::string name = path + suffix + std::to_string(::getpid()) + "." + std::to_string(n);
-    const int fd = ::open(name.c_str(), O_WRONLY | O_CREAT | O_EXCL, 0666);
-    if (fd >= 0) {
-      ::close(fd);
-      return name;
-    }
+    *name = target + suffix + std::to_string(::getpid()) + "." + std::to_string(n);
+    const int fd = ::open(name->c_str(), O_WRONLY | O_CREAT | O_EXCL | O_CLOEXEC, 0666);
+    if (fd >= 0) return fd;
     error = errno;
     if (error != EEXIST) break;
   }
   throw Error(path + ": cannot write the output here (" + std::strerror(error) + ")");
+}
+
+// Error for `path` with what errno says, after the temporary file is closed and removed.
+[[noreturn]] void fail_writing(const std::string& path, const char* what, int fd,
+                               const std::string& tmp) {
+  const int error = errno;
+  if (fd >= 0) ::close(fd);
+  ::unlink(tmp.c_str());
+  throw Error(path + ": " + what + " (" + std::strerror(error) + ")");
 }
 
 }  // namespace
@@ -333,35 +342,30 @@ std::string output_target(const std::string& path) {
 }
 
 void check_writable(const std::string& path) {
-  const std::string probe = create_beside(output_target(path), ".probe.");
-  std::remove(probe.c_str());
+  std::string probe;
+  ::close(create_beside(path, output_target(path), ".probe.", &probe));
+  ::unlink(probe.c_str());
 }
 
 void write_text_file(const std::string& path, const std::string& text) {
   const std::string target = output_target(path);
-  const std::string tmp = create_beside(target, ".tmp.");
-  // A file replaced keeps its permissions.
-  std::error_code ec;
-  const auto status = std::filesystem::status(target, ec);
-  if (!ec && std::filesystem::exists(status)) {
-    std::filesystem::permissions(tmp, status.permissions(), ec);
+  std::string tmp;
+  const int fd = create_beside(path, target, ".tmp.", &tmp);
+  // Written through the descriptor it was created with, and a file replaced keeps its
+  // permissions (not set-uid or set-gid ones: the new file is this user's).
+  struct stat replaced;
+  if (::stat(target.c_str(), &replaced) == 0 && ::fchmod(fd, replaced.st_mode & 0777) != 0) {
+    fail_writing(path, "cannot keep the replaced file's permissions", fd, tmp);
   }
-  {
-    std::ofstream out(tmp, std::ios::binary | std::ios::trunc);
-    if (!out) {
-      std::remove(tmp.c_str());
-      throw Error(path + ": cannot open for writing");
-    }
-    out << text;
-    out.flush();
-    if (!out) {
-      std::remove(tmp.c_str());
-      throw Error(path + ": write failed");
-    }
+  for (std::size_t done = 0; done < text.size();) {
+    const ssize_t n = ::write(fd, text.data() + done, text.size() - done);
+    if (n < 0 && errno == EINTR) continue;
+    if (n <= 0) fail_writing(path, "write failed", fd, tmp);
+    done += static_cast<std::size_t>(n);
   }
+  if (::close(fd) != 0) fail_writing(path, "write failed", -1, tmp);
   if (std::rename(tmp.c_str(), target.c_str()) != 0) {
-    std::remove(tmp.c_str());
-    throw Error(path + ": cannot move the written file into place");
+    fail_writing(path, "cannot move the written file into place", -1, tmp);
   }
 }
 

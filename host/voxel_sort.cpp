@@ -17,11 +17,16 @@ void sort_by_voxel(const std::vector<std::array<std::int64_t, 3>>& cells,
     }
   }
   keyed->clear();
+  // Differences in unsigned arithmetic: exact for any two int64s, where signed ones could
+  // overflow.
+  const auto above = [](std::int64_t c, std::int64_t low) {
+    return static_cast<std::uint64_t>(c) - static_cast<std::uint64_t>(low);
+  };
   bool packs = true;
-  for (int a = 0; a < 3; ++a) packs = packs && hi[a] - lo[a] < (std::int64_t{1} << kBits);
+  for (int a = 0; a < 3; ++a) packs = packs && above(hi[a], lo[a]) < (std::uint64_t{1} << kBits);
   if (packs) {
     for (std::size_t k = 0; k < cells.size(); ++k) {
-      const auto at = [&](int a) { return static_cast<std::uint64_t>(cells[k][a] - lo[a]); };
+      const auto at = [&](int a) { return above(cells[k][a], lo[a]); };
       keyed->push_back({at(0) << (2 * kBits) | at(1) << kBits | at(2), group[k]});
     }
     std::sort(keyed->begin(), keyed->end());

@@ -366,11 +366,16 @@ TEST(Cli, ExtremeValuesAreRefusedNotCrashedOn) {
     EXPECT_NE(r.code, 0) << calib;
     EXPECT_NE(r.output.find(expect), std::string::npos) << calib << ": " << r.output;
   }
-  // An output that names a directory is refused before the search, not after it.
-  r = run(base + "--out " + ::testing::TempDir());
+  // An output that names a directory is refused before the search (no progress line), not
+  // after it.
+  r = run("calibrate --backend cpu" + files + " --init 0,0,0,0,0,0 --out " + ::testing::TempDir());
   EXPECT_NE(r.code, 0);
   EXPECT_NE(r.output.find("is a directory"), std::string::npos) << r.output;
-  EXPECT_EQ(r.output.find("cost"), std::string::npos) << r.output;
+  EXPECT_EQ(r.output.find("evaluation"), std::string::npos) << r.output;
+  // So is a sweep's folder that is a file.
+  r = run("sweep" + files + " --calib 0,0,0,0,0,0,1 --out " + poses);
+  EXPECT_NE(r.code, 0);
+  EXPECT_NE(r.output.find("is a file; expected a folder"), std::string::npos) << r.output;
   // sweep makes its folder only when it has something to write in it.
   const std::string folder = ::testing::TempDir() + "/rqecal_cli_sweep_refused";
   std::remove(folder.c_str());

@@ -277,7 +277,7 @@ TEST(Writers, WriteThroughLinksAndRefuseWhatIsNoFile) {
   EXPECT_THROW(check_writable("/dev/null"), Error);
   EXPECT_TRUE(fs::is_character_file("/dev/null"));
   // A link to a file not yet there is written through, a loop refused; a file replaced keeps its
-  // permissions, and one that may not be written is not replaced.
+  // permissions (0604: no umask gives new files those).
   const fs::path dangling = dir / "dangling.json", loop = dir / "loop.json";
   fs::create_symlink("made_by_link.json", dangling);
   write_text_file(dangling.string(), "made");
@@ -286,9 +286,10 @@ TEST(Writers, WriteThroughLinksAndRefuseWhatIsNoFile) {
   fs::create_symlink("loop.json", loop);
   EXPECT_THROW(write_text_file(loop.string(), "{}"), Error);
   EXPECT_TRUE(fs::is_symlink(loop));
-  fs::permissions(target, fs::perms::owner_read | fs::perms::owner_write);
+  const fs::perms mode = fs::perms::owner_read | fs::perms::owner_write | fs::perms::others_read;
+  fs::permissions(target, mode);
   write_text_file(target.string(), "again");
-  EXPECT_EQ(fs::status(target).permissions(), fs::perms::owner_read | fs::perms::owner_write);
+  EXPECT_EQ(fs::status(target).permissions(), mode);
   fs::remove(dangling);
   fs::remove(loop);
   fs::remove(dir / "made_by_link.json");

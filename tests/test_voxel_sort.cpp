@@ -29,15 +29,15 @@ void expect_sorted_as_brute_force(const std::vector<Cell>& cells,
   }
 }
 
-// Points drawn over `span` voxels per axis from a negative corner, with repeats, in shuffled
-// order.
-void check_span(std::int64_t span, std::uint32_t seed) {
+// Points drawn over voxels lo .. lo + extent on each axis (both ends taken on x), with repeats,
+// in shuffled order.
+void check_extent(std::int64_t lo, std::int64_t extent, std::uint32_t seed) {
   std::mt19937_64 rng(seed);
-  std::uniform_int_distribution<std::int64_t> coordinate(-span / 2, span / 2 - 1);
+  std::uniform_int_distribution<std::int64_t> coordinate(lo, lo + extent);
   std::vector<Cell> distinct(300);
   for (Cell& c : distinct) c = {coordinate(rng), coordinate(rng), coordinate(rng)};
-  distinct[1][0] = -span / 2;  // the span's ends
-  distinct[2][0] = span / 2 - 1;
+  distinct[1][0] = lo;
+  distinct[2][0] = lo + extent;
   std::uniform_int_distribution<std::size_t> pick(0, distinct.size() - 1);
   std::vector<Cell> cells;
   std::vector<std::uint32_t> group;
@@ -48,14 +48,20 @@ void check_span(std::int64_t span, std::uint32_t seed) {
   expect_sorted_as_brute_force(cells, group);
 }
 
+constexpr std::int64_t kPacks = std::int64_t{1} << 21;  // voxels an axis that pack
+
 TEST(VoxelSort, PackedKeysSortAsTheVoxels) {
-  check_span(8, 1);
-  check_span(std::int64_t{1} << 21, 2);  // the widest span that packs
+  check_extent(-3, 7, 1);
+  check_extent(-kPacks / 2, kPacks - 1, 2);  // the widest extent that packs
 }
 
 TEST(VoxelSort, RankedKeysSortAsTheVoxelsBeyondWhatPacks) {
-  check_span((std::int64_t{1} << 21) + 2, 3);
-  check_span(std::int64_t{1} << 40, 4);
+  check_extent(-kPacks / 2, kPacks, 3);  // one voxel more: ranked
+  // Packed, z = 2^21 would spill into y and pass for (0, 1, 0).
+  expect_sorted_as_brute_force({{0, 0, kPacks}, {0, 1, 0}, {0, 0, 0}}, {0, 1, 2});
+  expect_sorted_as_brute_force({{0, kPacks, 0}, {1, 0, 0}, {0, 0, 0}}, {0, 1, 2});
+  check_extent(-(std::int64_t{1} << 40), std::int64_t{1} << 41, 4);
+  check_extent(-(std::int64_t{1} << 62), std::int64_t{1} << 62 | (std::int64_t{1} << 61), 5);
 }
 
 TEST(VoxelSort, EmptyAndSingle) {

@@ -1,7 +1,10 @@
 #include "cli/commands.hpp"
 
+#include <unistd.h>
+
 #include <cmath>
 #include <cstdio>
+#include <cstring>
 #include <filesystem>
 #include <fstream>
 #include <memory>
@@ -240,6 +243,22 @@ struct CostFlags : CostModelFlags {
 };
 
 void print_json(const json& j) { std::printf("%s\n", j.dump(2).c_str()); }
+
+// Throws where the folder `dir` could not be made or written into (a file of that name, or a
+// nearest existing parent this user may not write), so that a long run fails first; the folder
+// itself is made only when there is something to put in it.
+void check_folder_writable(const std::string& dir) {
+  namespace fs = std::filesystem;
+  std::error_code ec;
+  fs::path p = fs::absolute(dir, ec);
+  if (fs::exists(p, ec) && !fs::is_directory(p, ec)) {
+    throw Error(dir + ": is a file; expected a folder to write in");
+  }
+  while (!fs::exists(p, ec) && p.has_parent_path() && p.parent_path() != p) p = p.parent_path();
+  if (::access(p.c_str(), W_OK) != 0) {
+    throw Error(dir + ": cannot write in this folder (" + std::strerror(errno) + ")");
+  }
+}
 
 }  // namespace
 
@@ -665,6 +684,7 @@ void add_sweep_command(CLI::App& app) {
     std::string why;
     if (!options.IsValid(&why)) throw Error(why);
     require_gnuplot();
+    check_folder_writable(a->out);
     CostOptions cost_options;
     const Trajectory trajectory = flags->load_poses(&cost_options);
     const LidarLog log = flags->load_lidar();
@@ -793,6 +813,7 @@ void add_simulate_command(CLI::App& app) {
     options.beam_step = deg2rad(*beam_deg);
     options.pose_noise_rot = deg2rad(*rot_noise_deg);
     options.init_rotation = deg2rad(*init_rot_deg);
+    check_folder_writable(*out);
     const SimLog log = simulate(options);
     const std::string dir = *out;
     std::error_code ec;

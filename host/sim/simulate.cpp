@@ -709,10 +709,8 @@ bool SimOptions::IsValid(std::string* why) const {
     return fail("the time offset must be within +-" + num(kMaxTimeOffset) + " s, got " +
                 num(truth.time_offset));
   }
-  if (duration * lidar_rate < 2 || duration * pose_rate < 2) {
-    return fail(
-        "duration x lidar_rate and duration x pose_rate must each give 2 or more scans "
-        "and poses");
+  if (duration * lidar_rate < 1) {  // scans at k / lidar_rate, k = 0 .. duration x lidar_rate
+    return fail("duration x lidar_rate must be at least 1, for 2 or more scans");
   }
   const double returns = duration * lidar_rate * (field_of_view / beam_step + 1);
   if (returns > kMaxReturns) {
