@@ -34,8 +34,9 @@ std::string hex_byte(unsigned value) {
   return buf;
 }
 
-// The whole file, read in blocks: binary data is refused in the first block (with its line), so
-// that a device such as /dev/zero is not read until the memory is gone.
+// The whole file, read in blocks; where one holds binary data the reading stops just past its
+// first such byte, so that a device such as /dev/zero is not read until the memory is gone, and
+// the lines before it still report their own errors first (LineReader::check_text reports it).
 std::string read_file(const std::string& path, const char* what) {
   std::error_code ec;
   if (std::filesystem::is_directory(path, ec)) {
@@ -46,21 +47,12 @@ std::string read_file(const std::string& path, const char* what) {
   std::string text;
   constexpr std::size_t kBlock = 1 << 20;
   std::vector<char> block(kBlock);
-  bool first = true;
   while (in) {
     in.read(block.data(), static_cast<std::streamsize>(kBlock));
-    const auto got = static_cast<std::size_t>(in.gcount());
-    if (first) {
-      const auto bad =
-          std::find_if(block.begin(), block.begin() + static_cast<std::ptrdiff_t>(got), is_binary);
-      if (bad != block.begin() + static_cast<std::ptrdiff_t>(got)) {
-        const auto line = 1 + std::count(block.begin(), bad, '\n');
-        throw Error(path + ":" + std::to_string(line) + ": binary or non-ASCII data (byte 0x" +
-                    hex_byte(static_cast<unsigned char>(*bad)) + "); expected a text file");
-      }
-      first = false;
-    }
-    text.append(block.data(), got);
+    const auto end = block.begin() + static_cast<std::ptrdiff_t>(in.gcount());
+    const auto bad = std::find_if(block.begin(), end, is_binary);
+    text.append(block.begin(), bad == end ? end : bad + 1);
+    if (bad != end) return text;
   }
   if (in.bad()) throw Error(path + ": read error");
   return text;

@@ -154,6 +154,11 @@ TEST(Inputs, SignsDirectoriesAndLongFieldsGetClearErrors) {
             std::string::npos);
   // A device that never ends is refused at its first block, not read until the memory is gone.
   EXPECT_NE(error_of(load_tum_poses, "/dev/zero").find("/dev/zero:1: binary"), std::string::npos);
+  // Binary data later in a file does not hide the first error.
+  EXPECT_NE(pose_error(std::string(kGoodPose) + "1 0 0 q 0 0 0 1\n" +
+                       std::string("2 0 0\0 0 0 0 1\n", 16))
+                .find(":2: field 4 (tz): 'q' is not a number"),
+            std::string::npos);
   // A 5000-digit number is quoted by its first 40 characters.
   const std::string error = pose_error("0 1" + std::string(5000, '0') + " 0 0 0 0 0 1\n");
   EXPECT_NE(error.find("' is out of range"), std::string::npos);
