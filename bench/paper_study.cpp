@@ -18,6 +18,7 @@
 #include "rqecal/simulate.hpp"
 
 using namespace rqecal;
+using rqecal::cli::association_from;
 using rqecal::cli::format_g;
 using rqecal::cli::refine_or_keep;
 using rqecal::cli::refines_on_planes;
@@ -340,7 +341,8 @@ int run_study(int argc, char** argv) {
         return simulate(clean).trajectory();
       };
       const LidarLog raw = log.lidar_log();
-      const LidarLog scans = raw.prepared(deg2rad(smooth_ranges_deg), thin);
+      LidarLog smoothed;  // every return: the refinement's association
+      const LidarLog scans = raw.prepared(deg2rad(smooth_ranges_deg), thin, &smoothed);
       Trajectory poses =
           smooth > 0 ? smooth_trajectory(log.trajectory(), smooth) : log.trajectory();
       if (oracle != "none") {
@@ -416,7 +418,8 @@ int run_study(int argc, char** argv) {
                 refine_start.scale *= 1.005;
               }
               return refine_on_planes(raw, log.trajectory(), poses, refine_start, options.free,
-                                      refinement);
+                                      refinement,
+                                      association_from(smoothed, smooth_ranges_deg, refinement));
             },
             [&](const Error& e) {
               std::fprintf(stderr, "%s %d: not refined: %s\n", env.c_str(), seed, e.what());

@@ -101,10 +101,15 @@ LidarLog LidarLog::smoothed_ranges(double half_angle, double max_jump) const {
   return out;
 }
 
-LidarLog LidarLog::prepared(double half_angle, std::size_t stride) const {
-  if (half_angle <= 0) return stride > 1 ? thinned(stride) : *this;
-  const LidarLog smoothed = smoothed_ranges(half_angle, kSameSurfaceJump);
-  return stride > 1 ? smoothed.thinned(stride) : smoothed;
+LidarLog LidarLog::prepared(double half_angle, std::size_t stride, LidarLog* smoothed) const {
+  if (half_angle <= 0) {
+    if (smoothed) *smoothed = LidarLog{};
+    return stride > 1 ? thinned(stride) : *this;
+  }
+  LidarLog all = smoothed_ranges(half_angle, kSameSurfaceJump);
+  LidarLog out = stride > 1 ? all.thinned(stride) : all;
+  if (smoothed) *smoothed = std::move(all);
+  return out;
 }
 
 LidarLog LidarLog::thinned(std::size_t stride) const {

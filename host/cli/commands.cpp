@@ -174,11 +174,10 @@ struct CostFlags : CostModelFlags {
 
   // The scans as the cost sees them: ranges smoothed, then thinned; *stride_used (when given)
   // is the thinning applied, *raw (when given) the scans as read, *smoothed (when given) every
-  // return with its range smoothed (left empty without range smoothing). The flags are checked
-  // before the file is read.
+  // return with its range smoothed (LidarLog::prepared). The flags are checked before the file
+  // is read.
   LidarLog load_lidar(std::size_t* stride_used = nullptr, LidarLog* raw = nullptr,
                       LidarLog* smoothed = nullptr) const {
-    if (smooth_ranges_deg < 0) throw Error("--smooth-ranges-deg must not be negative");
     const std::size_t fixed_stride = thin_stride_flag();
     LidarLog log = load_scans(scans);
     const std::size_t stride =
@@ -186,13 +185,7 @@ struct CostFlags : CostModelFlags {
             ? fixed_stride
             : std::max<std::size_t>(1, (log.num_points() + kAutoThinPoints - 1) / kAutoThinPoints);
     if (stride_used) *stride_used = stride;
-    LidarLog prepared;
-    if (smoothed && smooth_ranges_deg > 0) {
-      *smoothed = log.smoothed_ranges(deg2rad(smooth_ranges_deg), kSameSurfaceJump);
-      prepared = smoothed->thinned(stride);
-    } else {
-      prepared = log.prepared(deg2rad(smooth_ranges_deg), stride);
-    }
+    LidarLog prepared = log.prepared(deg2rad(smooth_ranges_deg), stride, smoothed);
     if (raw) *raw = std::move(log);
     return prepared;
   }
@@ -215,7 +208,6 @@ struct CostFlags : CostModelFlags {
   Trajectory load_poses(CostOptions* options, double* white_rotation = nullptr,
                         Trajectory* raw = nullptr) const {
     cost_options();
-    if (smooth_poses < 0) throw Error("--smooth-poses must not be negative");
     Trajectory trajectory = load_tum_poses(poses);
     double white = 0;
     if (smooth_poses > 0) {
@@ -473,15 +465,10 @@ void add_calibrate_command(CLI::App& app) {
     LidarLog raw_log;
     const Trajectory trajectory =
         flags->load_poses(&cost_options, &white_rotation, refine ? &raw_trajectory : nullptr);
-    // Where the search smooths the ranges as the refinement's association does (4 deg by
-    // default), the refinement takes them from here rather than smoothing every return again.
-    const bool share_smoothing =
-        refine && flags->smooth_ranges_deg > 0 &&
-        deg2rad(flags->smooth_ranges_deg) == a->refinement.association_half_angle;
     LidarLog smoothed_log;
     std::size_t thin_used = 1;
     const LidarLog log = flags->load_lidar(&thin_used, refine ? &raw_log : nullptr,
-                                           share_smoothing ? &smoothed_log : nullptr);
+                                           refine ? &smoothed_log : nullptr);
     if (!a->quiet) {
       options.progress = [](const CalibrationProgress& p) {
         if (p.evaluation % 20 == 0) {
@@ -509,8 +496,9 @@ void add_calibrate_command(CLI::App& app) {
     const std::optional<PlaneRefinementReport> refined_report = refine_or_keep(
         a->refine, flags->smooth_poses,
         [&] {
-          return refine_on_planes(raw_log, raw_trajectory, trajectory, r.result, options.free,
-                                  a->refinement, share_smoothing ? &smoothed_log : nullptr);
+          return refine_on_planes(
+              raw_log, raw_trajectory, trajectory, r.result, options.free, a->refinement,
+              association_from(smoothed_log, flags->smooth_ranges_deg, a->refinement));
         },
         [&](const Error& e) {
           refinement["method"] = "none";

@@ -34,6 +34,13 @@ bool refines_on_planes(const std::string& mode, double smooth_poses) {
   return mode == "planes" || (mode == "auto" && smooth_poses > 0);
 }
 
+const LidarLog* association_from(const LidarLog& smoothed, double smooth_ranges_deg,
+                                 const PlaneRefinementOptions& refinement) {
+  return smooth_ranges_deg > 0 && deg2rad(smooth_ranges_deg) == refinement.association_half_angle
+             ? &smoothed
+             : nullptr;
+}
+
 std::optional<PlaneRefinementReport> refine_or_keep(
     const std::string& mode, double smooth_poses,
     const std::function<PlaneRefinementReport()>& refine,

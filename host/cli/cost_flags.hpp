@@ -29,6 +29,11 @@ bool refines_on_planes(const std::string& mode, double smooth_poses);
 // The plane refinement as --refine `mode` asks: `refine`'s report, or none where it is not asked
 // for. Where `refine` throws rqecal::Error (too few returns on planes), planes passes it on and
 // auto hands it to `skipped` and keeps the search's result (none).
+// `smoothed` (every return, ranges smoothed over +-smooth_ranges_deg) as refine_on_planes'
+// association where that is the refinement's own half angle, else none (it smooths its own):
+// the search's smoothing is not done twice.
+const LidarLog* association_from(const LidarLog& smoothed, double smooth_ranges_deg,
+                                 const PlaneRefinementOptions& refinement);
 std::optional<PlaneRefinementReport> refine_or_keep(
     const std::string& mode, double smooth_poses,
     const std::function<PlaneRefinementReport()>& refine,

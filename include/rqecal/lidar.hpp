@@ -41,7 +41,9 @@ struct LidarLog {
   LidarLog smoothed_ranges(double half_angle, double max_jump) const;
   // The scans as calibrate's cost sees them: ranges smoothed over +-half_angle (rad, 0: off) on
   // the same surface (range steps up to kSameSurfaceJump), then every stride-th return kept.
-  LidarLog prepared(double half_angle, std::size_t stride) const;
+  // *smoothed (when given): every return with its range smoothed, left empty with half_angle 0
+  // (refine_on_planes' association, where its half angle is the same).
+  LidarLog prepared(double half_angle, std::size_t stride, LidarLog* smoothed = nullptr) const;
 };
 
 constexpr double kSameSurfaceJump = 0.15;  // m, the largest range step within one surface
