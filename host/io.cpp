@@ -12,7 +12,6 @@
 #include <cstring>
 #include <filesystem>
 #include <fstream>
-#include <sstream>
 #include <string_view>
 #include <vector>
 
@@ -131,6 +130,19 @@ class LineReader {
     return value;
   }
 
+  // Fails unless `stamp` (field 1 of this line) is after the previous record's, as each file's
+  // records (`record`: pose, scan) must be; then it is the previous one.
+  void check_increasing(double stamp, const std::vector<std::string_view>& fields,
+                        const char* record) {
+    if (previous_line_ > 0 && !(stamp > previous_stamp_)) {
+      fail("timestamp " + printable(fields[0]) + " is not after the previous " + record +
+           "'s (line " + std::to_string(previous_line_) + "); " + record +
+           " timestamps must increase");
+    }
+    previous_stamp_ = stamp;
+    previous_line_ = line_;
+  }
+
   const std::string& path() const { return path_; }
   int line() const { return line_; }
   bool empty() const { return text_.empty(); }
@@ -172,6 +184,8 @@ class LineReader {
   std::string text_;
   std::size_t pos_ = 0;
   int line_ = 0;
+  double previous_stamp_ = 0;  // check_increasing's
+  int previous_line_ = 0;
 };
 
 constexpr const char* kPoseFields[] = {"timestamp", "tx", "ty", "tz", "qx", "qy", "qz", "qw"};
@@ -184,7 +198,6 @@ Trajectory load_tum_poses(const std::string& path) {
   LineReader reader(path, "poses");
   std::vector<std::string_view> fields;
   std::vector<Pose> poses;
-  int previous_line = 0;
   while (reader.next(&fields)) {
     if (fields.size() != 8) {
       reader.fail("expected 8 fields (timestamp tx ty tz qx qy qz qw), found " +
@@ -203,12 +216,7 @@ Trajectory load_tum_poses(const std::string& path) {
       reader.fail("quaternion norm " + std::to_string(norm) + " is far from 1");
     }
     pose.q_G_C = q.normalized();
-    if (!poses.empty() && !(pose.stamp > poses.back().stamp)) {
-      reader.fail("timestamp " + std::string(fields[0]) +
-                  " is not after the previous pose's (line " + std::to_string(previous_line) +
-                  "); pose timestamps must increase");
-    }
-    previous_line = reader.line();
+    reader.check_increasing(pose.stamp, fields, "pose");
     poses.push_back(pose);
   }
   if (poses.empty()) {
@@ -224,7 +232,6 @@ LidarLog load_scans(const std::string& path) {
   LidarLog log;
   LaserScan scan;
   std::size_t scans = 0;
-  int previous_line = 0;
   while (reader.next(&fields)) {
     if (fields.size() < 6) {
       reader.fail(
@@ -232,12 +239,8 @@ LidarLog load_scans(const std::string& path) {
           "r_0 ...), found " +
           std::to_string(fields.size()));
     }
-    const double previous_stamp = scan.stamp;
     scan.stamp = reader.stamp(fields, 0);
-    if (scans > 0 && !(scan.stamp > previous_stamp)) {
-      reader.fail("timestamp " + printable(fields[0]) + " is not after the previous scan's (line " +
-                  std::to_string(previous_line) + "); scan timestamps must increase");
-    }
+    reader.check_increasing(scan.stamp, fields, "scan");
     scan.angle_min = reader.finite_number(fields, 1, kScanFields[1]);
     scan.angle_increment = reader.finite_number(fields, 2, kScanFields[2]);
     // Radians: a turn or more means degrees, or no scan at all.
@@ -266,7 +269,6 @@ LidarLog load_scans(const std::string& path) {
     }
     log.add(scan);
     ++scans;
-    previous_line = reader.line();
   }
   if (scans == 0)
     throw Error(path + (reader.empty() ? ": empty scans file"
