@@ -81,11 +81,17 @@ void project(const LidarLog& log, const Trajectory& trajectory, const Calibratio
 
   const Eigen::Matrix3d R_C_L = calib.R_C_L();
   const Eigen::Vector3d t_C_L = calib.t_C_L();
-  // The first scan of each half that put a point beyond kFarthest (or nan), poses.size() if
-  // none: sums of such coordinates overflow (a kd-tree's split of 1e308 and 1e308 is inf).
+  // Whether a half put a point beyond kFarthest (or nan): sums of such coordinates overflow (a
+  // kd-tree's split of 1e308 and 1e308 is inf). Kept without a branch on this hot path; the
+  // scan is looked up only when one did.
   constexpr double kFarthest = 1e9;  // m: geodetic frames are within 1e7
-  std::size_t too_far[2] = {poses.size(), poses.size()};
+  const auto near = [](const Eigen::Vector3d& p) {  // false for nan too
+    return (std::abs(p.x()) <= kFarthest) & (std::abs(p.y()) <= kFarthest) &
+           (std::abs(p.z()) <= kFarthest);
+  };
+  bool too_far[2] = {false, false};
   const auto fill = [&](int half, std::size_t begin, std::size_t end) {
+    bool far = false;
     for (std::size_t s = begin; s < end; ++s) {
       const ScanPose& pose = poses[s];
       std::size_t out = pose.first_point;
@@ -93,12 +99,7 @@ void project(const LidarLog& log, const Trajectory& trajectory, const Calibratio
            ++n, ++out) {
         const Eigen::Vector3d q = R_C_L * log.points_L[n] + t_C_L;
         cloud->p_G[out] = pose.origin + pose.R_k * q;
-        const Eigen::Vector3d& p = cloud->p_G[out];
-        if (!(std::abs(p.x()) <= kFarthest && std::abs(p.y()) <= kFarthest &&
-              std::abs(p.z()) <= kFarthest) &&
-            too_far[half] == poses.size()) {
-          too_far[half] = s;
-        }
+        far |= !near(cloud->p_G[out]);
         cloud->scan[out] = static_cast<std::uint32_t>(pose.scan);
         SymMat3 c{0, 0, 0, 0, 0, 0};
         if (!cloud->zero_covariance) {
@@ -117,16 +118,18 @@ void project(const LidarLog& log, const Trajectory& trajectory, const Calibratio
         cloud->cov[out] = c;
       }
     }
+    too_far[half] = far;
   };
   // Halves of the scans: about as many points each.
   in_indexed_halves(poses.size(), points >= kParallelPoints, fill);
-  const std::size_t bad = std::min(too_far[0], too_far[1]);
-  if (bad < poses.size()) {
+  if (too_far[0] || too_far[1]) {
+    const auto bad = static_cast<std::size_t>(
+        std::find_if_not(cloud->p_G.begin(), cloud->p_G.end(), near) - cloud->p_G.begin());
     char message[256];
     std::snprintf(message, sizeof message,
                   "the scan at t = %.9g s puts returns more than %g m from the origin: the "
                   "calibration (x, y, z, scale) or the poses are too large",
-                  log.stamps[poses[bad].scan], kFarthest);
+                  log.stamps[cloud->scan[bad]], kFarthest);
     throw Error(message);
   }
 }
