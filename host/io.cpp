@@ -188,6 +188,11 @@ class LineReader {
   int previous_line_ = 0;
 };
 
+// Bounds far beyond any real log, so that garbage is refused at its line rather than found
+// later in the world cloud without one.
+constexpr double kFarthestPosition = 1e8;  // egomotion units
+constexpr double kFarthestRange = 1e4;     // m
+
 constexpr const char* kPoseFields[] = {"timestamp", "tx", "ty", "tz", "qx", "qy", "qz", "qw"};
 constexpr const char* kScanFields[] = {"timestamp", "angle_min", "angle_increment", "range_min",
                                        "range_max"};
@@ -206,6 +211,14 @@ Trajectory load_tum_poses(const std::string& path) {
     double v[8];
     v[0] = reader.stamp(fields, 0);
     for (int i = 1; i < 8; ++i) v[i] = reader.finite_number(fields, i, kPoseFields[i]);
+    for (int i = 1; i <= 3; ++i) {
+      if (std::abs(v[i]) > kFarthestPosition) {
+        reader.fail("field " + std::to_string(i + 1) + " (" + kPoseFields[i] + ") " +
+                    printable(fields[i]) +
+                    " is beyond 1e8 from the origin (a position, in the "
+                    "trajectory's own units)");
+      }
+    }
     Pose pose;
     pose.stamp = v[0];
     pose.t_G_C = {v[1], v[2], v[3]};
@@ -265,7 +278,12 @@ LidarLog load_scans(const std::string& path) {
     }
     scan.ranges.resize(fields.size() - 5);
     for (std::size_t i = 5; i < fields.size(); ++i) {
-      scan.ranges[i - 5] = reader.number(fields, i, "range");
+      const double range = reader.number(fields, i, "range");
+      if (scan.is_return(range) && range > kFarthestRange) {
+        reader.fail("field " + std::to_string(i + 1) + " (range) " + printable(fields[i]) +
+                    " m is beyond 10 km: no lidar measures that far (millimetres, not metres?)");
+      }
+      scan.ranges[i - 5] = range;
     }
     log.add(scan);
     ++scans;

@@ -106,7 +106,9 @@ TEST(Cli, BadInputFailsWithFileLineAndNoOutput) {
       {temp("qn.txt", "0 0 0 0 0 0 0 3\n"), good_scans, "0,0,0,0,0,0", "far from 1"},
       {temp("ts.txt", "inf 0 0 0 0 0 0 1\n"), good_scans, "0,0,0,0,0,0", "not finite"},
       {good_poses, temp("late.txt", "100 -1 0.1 0.1 30 1 1 1\n"), "0,0,0,0,0,0",
-       "no scan lies within the pose time span"},
+       "rqecal_cli_gp.txt: the poses' time span (0.000000 to 2.000000 s; time offset 0 s) "
+       "overlaps no scan of " +
+           ::testing::TempDir() + "/rqecal_cli_late.txt (100.000000 to 100.000000 s)"},
       {good_poses, temp("nr.txt", "0.5 -1 0.1 0.1 30 nan inf 0.01\n"), "0,0,0,0,0,0",
        "no valid range"},
       {good_poses,

@@ -133,6 +133,16 @@ TEST(Scans, RefuseWhatNoLidarRecords) {
             std::string::npos);
   // Every range 0 (no return) with range_min 0.
   EXPECT_NE(scan_error("0 0 0.01 0 30 0 0 0\n").find("no valid range"), std::string::npos);
+  // A return beyond 10 km, and positions beyond 1e8: refused at their line, not later in the
+  // cloud. A range beyond range_max is no return, however large.
+  EXPECT_NE(scan_error(good + "1 0 0.01 0.1 1e12 1 2e4 3\n")
+                .find("scans.txt:2: field 7 (range) 2e4 m is beyond 10 km"),
+            std::string::npos);
+  EXPECT_EQ(scan_error("0 0 0.01 0.1 1e4 1 1e4 1e9\n"), "");
+  EXPECT_NE(pose_error(std::string(kGoodPose) + "1 0 -2e8 0 0 0 0 1\n")
+                .find("poses.txt:2: field 3 (ty) -2e8 is beyond 1e8 from the origin"),
+            std::string::npos);
+  EXPECT_EQ(pose_error("0 6e6 -5.2e6 1e8 0 0 0 1\n"), "");  // ECEF-like
 }
 
 TEST(Inputs, SignsDirectoriesAndLongFieldsGetClearErrors) {

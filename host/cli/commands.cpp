@@ -2,6 +2,7 @@
 
 #include <unistd.h>
 
+#include <algorithm>
 #include <cmath>
 #include <cstdio>
 #include <cstring>
@@ -223,6 +224,21 @@ struct CostFlags : CostModelFlags {
     return trajectory;
   }
 
+  // Fails, naming both files, where no scan stamped t has a pose at t + time_offset (the cost
+  // would find no scan to place).
+  void check_overlap(const Trajectory& trajectory, const LidarLog& log, double time_offset) const {
+    const auto first = std::lower_bound(log.stamps.begin(), log.stamps.end(),
+                                        trajectory.begin_time() - time_offset);
+    if (first != log.stamps.end() && *first + time_offset <= trajectory.end_time()) return;
+    char span[200];
+    std::snprintf(span, sizeof span, " (%.6f to %.6f s; time offset %.6g s) overlaps no scan of ",
+                  trajectory.begin_time(), trajectory.end_time(), time_offset);
+    char stamps[120];
+    std::snprintf(stamps, sizeof stamps, " (%.6f to %.6f s): is it the scans' own trajectory?",
+                  log.stamps.front(), log.stamps.back());
+    throw Error(poses + ": the poses' time span" + span + scans + stamps);
+  }
+
   std::unique_ptr<CostBackend> make() const {
     OpenClOptions cl;
     cl.device = device;
@@ -274,6 +290,7 @@ void add_cost_command(CLI::App& app) {
     CostOptions options;
     const Trajectory trajectory = flags->load_poses(&options);
     const LidarLog log = flags->load_lidar();
+    flags->check_overlap(trajectory, log, c.time_offset);
     CostFunction cost(log, trajectory, options, flags->make());
     cost.resolve_radius(c);
     // One evaluation warms up the device (buffers, first launch); the reported one is the second.
@@ -469,6 +486,7 @@ void add_calibrate_command(CLI::App& app) {
     std::size_t thin_used = 1;
     const LidarLog log = flags->load_lidar(&thin_used, refine ? &raw_log : nullptr,
                                            refine ? &smoothed_log : nullptr);
+    flags->check_overlap(trajectory, log, options.initial.time_offset);
     if (!a->quiet) {
       options.progress = [](const CalibrationProgress& p) {
         if (p.evaluation % 20 == 0) {
@@ -676,6 +694,7 @@ void add_sweep_command(CLI::App& app) {
     CostOptions cost_options;
     const Trajectory trajectory = flags->load_poses(&cost_options);
     const LidarLog log = flags->load_lidar();
+    flags->check_overlap(trajectory, log, centre.time_offset);
     CostFunction cost(log, trajectory, cost_options, flags->make());
     const auto samples = sweep(cost, centre, options);
     // The folder only once there is something to write in it.

@@ -272,9 +272,13 @@ struct CellGrid {
       }
     });
     if (outside[0] || outside[1]) {
-      throw Error(
-          "OpenCL grid: the cloud spans more than 2^21 cells of the radius per axis; "
-          "use a larger radius or the FLANN pair list (--neighbours flann)");
+      char message[320];
+      std::snprintf(message, sizeof message,
+                    "OpenCL grid: the cloud spans %.6g m, more than 2^21 cells of %.6g m (the "
+                    "radius) along an axis; use a larger radius or the FLANN pair list "
+                    "(--neighbours flann)",
+                    (hi - lo).maxCoeff(), h);
+      throw Error(message);
     }
     const Eigen::Vector3d cells = ((hi - lo).array() / h).floor() + 1;
     sort_entries(&order, static_cast<std::uint64_t>(cells.x()),
