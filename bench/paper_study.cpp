@@ -211,6 +211,10 @@ int run_study(int argc, char** argv) {
   app.add_option("--refine-flatness", refinement.patch_flatness,
                  "Research: the refinement's patch flatness, m")
       ->capture_default_str();
+  app.add_option("--refine-first-flatness", refinement.first_round_flatness,
+                 "Research: the refinement's first association round's patch flatness, m (at "
+                 "most --refine-flatness: the same patches in every round)")
+      ->capture_default_str();
   app.add_option("--refine-patch", refinement.patch_size,
                  "Research: the refinement's largest patch, m")
       ->capture_default_str();

@@ -25,6 +25,7 @@ bool PlaneRefinementOptions::IsValid(std::string* why) const {
   if (patch_levels < 1) return fail("patch_levels must be at least 1");
   if (patch_min_points < 4) return fail("patch_min_points must be at least 4");
   if (!(patch_flatness > 0)) return fail("patch_flatness must be positive");
+  if (!(first_round_flatness > 0)) return fail("first_round_flatness must be positive");
   if (!(association_half_angle > 0)) return fail("association_half_angle must be positive");
   if (voxel_grids < 1) return fail("voxel_grids must be at least 1");
   if (first_voxel_grid < 0) return fail("first_voxel_grid must not be negative");
@@ -544,13 +545,18 @@ PlaneRefinementReport refine_on_planes(const LidarLog& returns, const Trajectory
     // Each return on its patch in each of voxel_grids grids, weighed 1 / voxel_grids in each:
     // the answer depends less on where the voxels fall, though it is no more accurate on
     // average (docs/cost.md, "Where the voxels fall").
+    PlaneRefinementOptions round_options = options;
+    if (round == 0 && options.association_rounds > 1) {
+      round_options.patch_flatness = std::max(options.patch_flatness, options.first_round_flatness);
+    }
     std::uint32_t n_patches = 0;
     order.clear();
     entry_patch.clear();
     for (int grid = 0; grid < options.voxel_grids; ++grid) {
       std::uint32_t grid_patches = 0;
-      const std::vector<std::uint32_t> patch_of = find_patches(
-          world, usable, voxel_frame(options.first_voxel_grid + grid), options, &grid_patches);
+      const std::vector<std::uint32_t> patch_of =
+          find_patches(world, usable, voxel_frame(options.first_voxel_grid + grid), round_options,
+                       &grid_patches);
       const std::size_t first = order.size();
       for (const std::uint32_t i : usable) {
         if (patch_of[i] != kNoPatch) order.push_back(i);

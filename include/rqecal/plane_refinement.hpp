@@ -36,6 +36,10 @@ struct PlaneRefinementOptions {
   int patch_levels = 3;
   std::size_t patch_min_points = 30;
   double patch_flatness = 0.04;  // m
+  // The first association round's flatness, where there are more rounds: a start a degree or two
+  // off blurs the walls, and patches as flat as patch_flatness would leave out the returns that
+  // correct it (a corridor's far floor; docs/cost.md, "The refinement's first patches").
+  double first_round_flatness = 0.1;  // m
   double association_half_angle = deg2rad(4);
   // Grids of voxels, each placed apart from the others; each return lies on a patch of each,
   // weighed 1 / voxel_grids. first_voxel_grid picks the placements (research).
