@@ -5,7 +5,10 @@
 code with them and differs on purpose wherever the paper leaves a choice open:
 - worlds: `hall` (a 24 x 14 x 4 m hall with round pillars and a mezzanine box), `street` (two
   rows of buildings of random sizes along a 40 m street, open sky), `yard` (boxes and posts on
-  a ground plane, no walls);
+  a ground plane, no walls), and three harder ones: `corridor` (2.5 m wide, 40 m long, with door
+  recesses and cabinets: every wall parallel, so the tilt is weakly held), `atrium` (30 x 25 x
+  10 m, most returns 8-15 m away) and `orchard` (rows of thin trunks on open ground); the
+  platform keeps 5 cm from every solid (checked over the log);
 - motion (`--motion`): `wander`, every axis a sum of five sinusoids of its own band and
   amplitudes (ours: three, with other amplitudes), or `loop`, an ellipse of 4 x 3 m driven round
   at about 0.6 m/s with roll, pitch, heave and a wobble in yaw (on a circle a lateral lever arm
@@ -71,9 +74,80 @@ def make_world(name, rng):
             while np.linalg.norm(c) < 6:
                 c = rng.uniform(-10, 10, 2)
             cylinders.append((c[0], c[1], rng.uniform(0.1, 0.5), 0, rng.uniform(2, 5)))
+    elif name == 'corridor':
+        # A 2.5 m wide, 3 m high, 40 m long corridor along x (free space |y| < 1.25, 0 < z < 3),
+        # built of solids: 0.5 m thick side walls with door recesses (1 m wide, 2.1 m high, 0.5 m
+        # deep, a lintel above) and shallow cabinets (0.2 m deep) standing against them, end
+        # walls at x = +-20, a ceiling slab.
+        B = lambda lo, hi: boxes.append((np.array(lo, float), np.array(hi, float)))
+        B([-21, -3, 3.0], [21, 3, 3.3])                      # ceiling slab
+        B([-21, -3, 0.0], [-20, 3, 3.0])                     # end walls
+        B([20, -3, 0.0], [21, 3, 3.0])
+        for side in (-1, 1):
+            inner, outer = 1.25, 1.75
+            ylo = lambda a, b: (min(side * a, side * b), max(side * a, side * b))
+            x = -20.0
+            for slot in np.arange(-20.0, 20.0, 4.0):
+                kind = rng.choice(['plain', 'door', 'cabinet'], p=[0.35, 0.35, 0.3])
+                if kind == 'door' and -19 < slot < 16:
+                    a = slot + rng.uniform(0.5, 2.5)
+                    y0, y1 = ylo(inner, outer)
+                    B([x, y0, 0], [a, y1, 3.0])              # wall up to the door
+                    B([a, y0, 2.1], [a + 1.0, y1, 3.0])      # lintel
+                    yb0, yb1 = ylo(outer, outer + 0.3)
+                    B([a - 0.2, yb0, 0], [a + 1.2, yb1, 3.0])  # the recess's back (the door)
+                    x = a + 1.0
+                elif kind == 'cabinet':
+                    a = slot + rng.uniform(0.3, 1.5)
+                    yc0, yc1 = ylo(inner - 0.2, inner)
+                    B([a, yc0, 0], [a + rng.uniform(0.8, 2.0), yc1, rng.uniform(0.9, 2.0)])
+            y0, y1 = ylo(inner, outer)
+            B([x, y0, 0], [20.0, y1, 3.0])                   # the wall's last stretch
+    elif name == 'atrium':
+        # A 30 x 25 x 10 m hall, nearly empty: four big pillars well away from the middle, a
+        # gallery along one long wall at 4 m, a low counter far off; most returns 8-15 m away.
+        boxes.append((np.array([-15.0, -12.5, 0.0]), np.array([15.0, 12.5, 10.0])))
+        for x in (-9.0, 9.0):
+            for y in (-8.0, 8.0):
+                cylinders.append((x + rng.uniform(-0.5, 0.5), y + rng.uniform(-0.5, 0.5),
+                                  rng.uniform(0.4, 0.6), 0, 10))
+        boxes.append((np.array([-15.0, 9.5, 4.0]), np.array([15.0, 12.5, 4.4])))  # gallery
+        boxes.append((np.array([-6.0, -11.5, 0.0]), np.array([6.0, -10.5, 1.1])))  # counter
+    elif name == 'orchard':
+        # Rows of thin trunks (r 0.1-0.2 m, 1.5-3 m tall) along x on open ground, rows 4 m apart
+        # (y = +-2, +-6, +-10), trees ~3 m apart along a row with jitter; the platform drives
+        # along the middle lane (|y| < 2); no walls.
+        for y in (-10.0, -6.0, -2.0, 2.0, 6.0, 10.0):
+            for x in np.arange(-30.0, 30.0, 3.0):
+                if rng.uniform() < 0.08:
+                    continue  # a missing tree
+                cylinders.append((x + rng.uniform(-0.3, 0.3), y + rng.uniform(-0.15, 0.15),
+                                  rng.uniform(0.1, 0.2), 0, rng.uniform(1.5, 3.0)))
     else:
-        raise SystemExit(f"xsim.py: unknown world '{name}' (hall, street, yard)")
+        raise SystemExit(f"xsim.py: unknown world '{name}' "
+                         "(hall, street, yard, corridor, atrium, orchard)")
     return boxes, cylinders
+
+
+# Free space: for the new worlds, the solids the platform and the lidar must keep out of.
+ROOMS = {'hall': 0, 'atrium': 0}  # the index of the box that is a room (inside is free)
+
+
+def clearance(p, world, name):
+    """Distance from point p to the nearest solid (negative: inside one), for the checks."""
+    boxes, cylinders = world
+    d = p[2]  # the ground
+    for i, (lo, hi) in enumerate(boxes):
+        if ROOMS.get(name) == i:
+            d = min(d, np.min(p - lo), np.min(hi - p))
+        else:
+            out = np.maximum(np.maximum(lo - p, p - hi), 0)
+            dist = np.linalg.norm(out) if out.any() else -np.min(np.minimum(p - lo, hi - p))
+            d = min(d, dist)
+    for cx, cy, r, z_lo, z_hi in cylinders:
+        if z_lo <= p[2] <= z_hi:
+            d = min(d, np.hypot(p[0] - cx, p[1] - cy) - r)
+    return d
 
 
 def cast(origin, dirs, world, range_max):
@@ -145,11 +219,16 @@ class Wander:
         peaks = [1.5, 1.5, 0.25, np.radians(10), np.radians(10), np.radians(45)]
         if world == 'street':
             peaks[0] = 6.0  # along the street
+        if world in ('corridor', 'orchard'):
+            peaks[0] = 6.0  # along the corridor / the lane
+            peaks[1] = 0.45 if world == 'corridor' else 1.0  # across it
         self.f = rng.uniform(0.03, 0.6, (6, 5))
         self.p = rng.uniform(0, 2 * np.pi, (6, 5))
         w = 1 / (1 + 5 * self.f)
         self.amp = np.array(peaks)[:, None] * w / w.sum(1, keepdims=True)
         self.centre = np.array([rng.uniform(-1, 1), rng.uniform(-0.5, 0.5), 1.2])
+        if world in ('corridor', 'orchard'):
+            self.centre[1] = rng.uniform(-0.15, 0.15)
 
     def pose(self, t):
         v = (self.amp * np.sin(2 * np.pi * self.f * t + self.p)).sum(1)
@@ -176,6 +255,16 @@ def simulate(world_name, seed, duration, out, noise_pos=0.05, noise_rot_deg=1.0,
     R_C_L = Rotation.from_euler('ZYX', [truth['yaw'], truth['pitch'], truth['roll']],
                                 degrees=True)
     t_C_L = np.array([truth['x'], truth['y'], truth['z']])
+    # Free space: the body and the lidar keep clear of every solid over the whole log.
+    clear = []
+    for k in range(int(duration * 40) + 1):
+        R, pos = motion.pose(k / 40.0)
+        for p in (pos, pos + R.apply(t_C_L)):
+            clear.append(clearance(p, world, world_name))
+    min_clear = float(min(clear))
+    if min_clear < 0.05:
+        raise SystemExit(f'xsim.py: {world_name} seed {seed}: the platform comes within '
+                         f'{min_clear:.3f} m of a surface (or inside one)')
 
     fov, step, range_max = np.radians(240), np.radians(0.25), 20.0
     n_beams = int(round(fov / step)) + 1
@@ -211,12 +300,13 @@ def simulate(world_name, seed, duration, out, noise_pos=0.05, noise_rot_deg=1.0,
         f.write(','.join(f'{v:.9g}' for v in init) + '\n')
     with open(os.path.join(out, 'truth.json'), 'w') as f:
         json.dump({'calibration': truth, 'world': world_name, 'seed': seed, 'motion': motion_name,
-                   'duration': duration, 'init': init}, f, indent=2)
+                   'duration': duration, 'init': init, 'min_clearance_m': min_clear}, f,
+                  indent=2)
 
 
 def main():
     ap = argparse.ArgumentParser(description=__doc__.split('\n')[0])
-    ap.add_argument('--world', default='hall', help='hall, street or yard')
+    ap.add_argument('--world', default='hall', help='hall, street, yard, corridor, atrium or orchard')
     ap.add_argument('--seed', type=int, default=1)
     ap.add_argument('--duration', type=float, default=20, help='s')
     ap.add_argument('--out', required=True, help='output folder')
