@@ -153,25 +153,29 @@ TEST(PlaneRefinement, RefusesPosesThatWereNotSmoothed) {
   EXPECT_NE(why.find("node_spacing"), std::string::npos);
 }
 
-TEST(PlaneRefinement, RecoversFromAFarTiltWithLooseFirstPatches) {
-  // A start 5 and 4 deg off in roll and pitch blurs the walls the first patches are found on;
-  // the first round's patches are taken less flat (first_round_flatness), and the later rounds'
-  // at patch_flatness still end at the truth. (In a corridor, patches as flat as the later
-  // rounds' from the start left the tilt a degree off: docs/cost.md.)
+TEST(PlaneRefinement, RecoversFromAFarTiltWithEitherFirstPatches) {
+  // A start 5 and 4 deg off in roll and pitch blurs the walls the first patches are found on.
+  // In the room, patches as flat as the later rounds' (the default) and looser ones in the first
+  // round (first_round_flatness 0.1, which a corridor needs: docs/cost.md) both end at the truth.
   const SimLog log = quiet_log("room");
   const Trajectory raw = log.trajectory();
   const Trajectory smoothed = smooth_trajectory(raw, 0.2);
   Calibration start = off_by(log.truth);
   start.roll = log.truth.roll + deg2rad(5);
   start.pitch = log.truth.pitch - deg2rad(4);
-  const PlaneRefinementReport r =
-      refine_on_planes(log.lidar_log(), raw, smoothed, start, seven_free());
-  const Calibration& c = r.result;
-  EXPECT_NEAR(c.z, log.truth.z, 0.004);
-  EXPECT_NEAR(c.roll, log.truth.roll, deg2rad(0.05));
-  EXPECT_NEAR(c.pitch, log.truth.pitch, deg2rad(0.05));
-  EXPECT_NEAR(c.yaw, log.truth.yaw, deg2rad(0.05));
-  EXPECT_NEAR(c.scale / log.truth.scale, 1, 1.5e-3);
+  PlaneRefinementOptions loose;
+  loose.first_round_flatness = 0.1;
+  for (const PlaneRefinementOptions& options : {PlaneRefinementOptions{}, loose}) {
+    const PlaneRefinementReport r =
+        refine_on_planes(log.lidar_log(), raw, smoothed, start, seven_free(), options);
+    const Calibration& c = r.result;
+    const double flatness = options.first_round_flatness;
+    EXPECT_NEAR(c.z, log.truth.z, 0.004) << flatness;
+    EXPECT_NEAR(c.roll, log.truth.roll, deg2rad(0.05)) << flatness;
+    EXPECT_NEAR(c.pitch, log.truth.pitch, deg2rad(0.05)) << flatness;
+    EXPECT_NEAR(c.yaw, log.truth.yaw, deg2rad(0.05)) << flatness;
+    EXPECT_NEAR(c.scale / log.truth.scale, 1, 1.5e-3) << flatness;
+  }
   PlaneRefinementOptions options;
   options.first_round_flatness = 0;
   std::string why;

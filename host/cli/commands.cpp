@@ -426,6 +426,13 @@ void add_calibrate_command(CLI::App& app) {
                   "refinement's time grows with them")
       ->check(CLI::Range(1, 16))
       ->capture_default_str();
+  cmd->add_option("--refine-first-flatness", a->refinement.first_round_flatness,
+                  "The refinement's first association round finds its patches flat within this "
+                  "(m; the later rounds 0.04). 0.1 pulls in a tilt left a degree or two off where "
+                  "the walls are all parallel (a corridor: 1.6 -> 0.1 deg), at a small cost "
+                  "elsewhere (docs/cost.md, \"Harder worlds\")")
+      ->check(CLI::Range(0.001, 1.0))
+      ->capture_default_str();
   cmd->add_flag("--quiet", a->quiet, "No progress on stderr");
   cmd->callback([=] {
     if (a->refine == "planes" && !(flags->smooth_poses > 0)) {

@@ -36,10 +36,12 @@ struct PlaneRefinementOptions {
   int patch_levels = 3;
   std::size_t patch_min_points = 30;
   double patch_flatness = 0.04;  // m
-  // The first association round's flatness, where there are more rounds: a start a degree or two
-  // off blurs the walls, and patches as flat as patch_flatness would leave out the returns that
-  // correct it (a corridor's far floor; docs/cost.md, "The refinement's first patches").
-  double first_round_flatness = 0.1;  // m
+  // The first association round's flatness (m; at most patch_flatness: the same in every round),
+  // where there are more rounds. A start a degree or two off blurs the walls, and patches as flat
+  // as patch_flatness leave out the returns that would correct it: 0.1 took a corridor's tilt
+  // from 1.6 to 0.1 deg off, but cost the paper's study 0.02 deg of pitch (docs/cost.md,
+  // "Harder worlds"), so it is not the default.
+  double first_round_flatness = 0.04;
   double association_half_angle = deg2rad(4);
   // Grids of voxels, each placed apart from the others; each return lies on a patch of each,
   // weighed 1 / voxel_grids. first_voxel_grid picks the placements (research).
