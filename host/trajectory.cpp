@@ -12,7 +12,7 @@ namespace rqecal {
 Trajectory::Trajectory(std::vector<Pose> poses) : poses_(std::move(poses)) {}
 
 bool Trajectory::interpolate(double t, Eigen::Quaterniond* q_G_C, Eigen::Vector3d* t_G_C) const {
-  if (poses_.empty() || !(t >= begin_time() && t <= end_time())) return false;
+  if (!covers(t)) return false;
   // First pose with stamp > t; the bracket is [b - 1, b].
   auto b = std::upper_bound(poses_.begin(), poses_.end(), t,
                             [](double value, const Pose& p) { return value < p.stamp; });

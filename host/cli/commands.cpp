@@ -225,11 +225,12 @@ struct CostFlags : CostModelFlags {
   }
 
   // Fails, naming both files, where no scan stamped t has a pose at t + time_offset (the cost
-  // would find no scan to place).
+  // would find no scan to place): the projection's own test, Trajectory::covers.
   void check_overlap(const Trajectory& trajectory, const LidarLog& log, double time_offset) const {
-    const auto first = std::lower_bound(log.stamps.begin(), log.stamps.end(),
-                                        trajectory.begin_time() - time_offset);
-    if (first != log.stamps.end() && *first + time_offset <= trajectory.end_time()) return;
+    if (std::any_of(log.stamps.begin(), log.stamps.end(),
+                    [&](double t) { return trajectory.covers(t + time_offset); })) {
+      return;
+    }
     char span[200];
     std::snprintf(span, sizeof span, " (%.6f to %.6f s; time offset %.6g s) overlaps no scan of ",
                   trajectory.begin_time(), trajectory.end_time(), time_offset);
