@@ -36,8 +36,14 @@ CliRun run_with_env(const std::string& env, const std::string& args) {
 
 CliRun run(const std::string& args) { return run_with_env("", args); }
 
+// A per-test prefix for temporary files: ctest runs the tests as parallel processes, and two
+// tests writing one path raced (a reader saw the other's truncated file).
+std::string test_prefix() {
+  return std::string(::testing::UnitTest::GetInstance()->current_test_info()->name()) + "_";
+}
+
 std::string temp(const std::string& name, const std::string& text) {
-  const std::string path = ::testing::TempDir() + "/rqecal_cli_" + name;
+  const std::string path = ::testing::TempDir() + "/" + test_prefix() + "rqecal_cli_" + name;
   std::ofstream(path, std::ios::binary) << text;
   return path;
 }
@@ -89,6 +95,7 @@ TEST(Cli, ThinKeepsEveryKthReturn) {
 
 TEST(Cli, BadInputFailsWithFileLineAndNoOutput) {
   const std::string good_poses = temp("gp.txt", kPoses), good_scans = temp("gs.txt", kScans);
+  const std::string late = temp("late.txt", "100 -1 0.1 0.1 30 1 1 1\n");
   const std::string out = ::testing::TempDir() + "/rqecal_cli_out.json";
   std::remove(out.c_str());
   struct Case {
@@ -105,10 +112,10 @@ TEST(Cli, BadInputFailsWithFileLineAndNoOutput) {
       {temp("q0.txt", "0 0 0 0 0 0 0 0\n"), good_scans, "0,0,0,0,0,0", ":1: zero quaternion"},
       {temp("qn.txt", "0 0 0 0 0 0 0 3\n"), good_scans, "0,0,0,0,0,0", "far from 1"},
       {temp("ts.txt", "inf 0 0 0 0 0 0 1\n"), good_scans, "0,0,0,0,0,0", "not finite"},
-      {good_poses, temp("late.txt", "100 -1 0.1 0.1 30 1 1 1\n"), "0,0,0,0,0,0",
+      {good_poses, late, "0,0,0,0,0,0",
        "rqecal_cli_gp.txt: the poses' time span (0.000000 to 2.000000 s; time offset 0 s) "
        "overlaps no scan of " +
-           ::testing::TempDir() + "/rqecal_cli_late.txt (100.000000 to 100.000000 s)"},
+           late + " (100.000000 to 100.000000 s)"},
       {good_poses, temp("nr.txt", "0.5 -1 0.1 0.1 30 nan inf 0.01\n"), "0,0,0,0,0,0",
        "no valid range"},
       {good_poses,

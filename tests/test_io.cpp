@@ -14,8 +14,14 @@ using namespace rqecal;
 
 namespace {
 
+// A per-test prefix for temporary files: ctest runs the tests as parallel processes, and two
+// tests writing one path raced (a reader saw the other's truncated file).
+std::string test_prefix() {
+  return std::string(::testing::UnitTest::GetInstance()->current_test_info()->name()) + "_";
+}
+
 std::string write_temp(const std::string& name, const std::string& text) {
-  const std::string path = ::testing::TempDir() + "/rqecal_io_" + name;
+  const std::string path = ::testing::TempDir() + "/" + test_prefix() + "rqecal_io_" + name;
   std::ofstream(path, std::ios::binary) << text;
   return path;
 }
