@@ -7,6 +7,7 @@
 #include <cstring>
 #include <exception>
 #include <limits>
+#include <map>
 #include <nlopt.hpp>
 
 #include "rqecal/error.hpp"
@@ -325,6 +326,41 @@ CalibrationReport calibrate_coarse_to_fine(
     stage_options.initial = r.result;
   }
   return total;
+}
+
+PairBudgetThinning stride_for_pair_budget(
+    const LidarLog& log, const Trajectory& trajectory, const CostOptions& options,
+    const Calibration& at, std::uint64_t max_pairs, std::size_t min_stride,
+    const std::function<std::unique_ptr<CostBackend>()>& make_backend) {
+  if (min_stride == 0) throw Error("thinning stride must be at least 1");
+  PairBudgetThinning out;
+  std::map<std::size_t, std::uint64_t> counted;
+  auto pairs_at = [&](std::size_t k) {
+    auto it = counted.find(k);
+    if (it != counted.end()) return it->second;
+    const LidarLog thinned = k > 1 ? log.thinned(k) : LidarLog{};
+    CostFunction cost(k > 1 ? thinned : log, trajectory, options, make_backend());
+    ++out.evaluations;
+    return counted[k] = cost.evaluate(at).pairs;
+  };
+  const std::uint64_t first = pairs_at(min_stride);
+  std::size_t k = min_stride;
+  if (first > max_pairs) {
+    const double scaled = std::ceil(static_cast<double>(min_stride) *
+                                    std::sqrt(static_cast<double>(first) / max_pairs));
+    // A stride past every scan's length leaves one return a scan: no further to go.
+    std::size_t longest = 1;
+    for (std::size_t s = 0; s < log.num_scans(); ++s) {
+      longest = std::max(longest, log.scan_begin[s + 1] - log.scan_begin[s]);
+    }
+    k = std::clamp<std::size_t>(static_cast<std::size_t>(std::min(scaled, 1e9)), min_stride + 1,
+                                std::max(longest, min_stride + 1));
+    while (k < longest && pairs_at(k) > max_pairs) ++k;
+    while (k - 1 > min_stride && pairs_at(k - 1) <= max_pairs) --k;
+  }
+  out.stride = k;
+  out.pairs = pairs_at(k);
+  return out;
 }
 
 double world_extent_bound(const LidarLog& log, const Trajectory& trajectory,

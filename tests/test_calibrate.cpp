@@ -270,3 +270,39 @@ TEST(Calibrate, FloatGridFitsTheRoomButNotAKilometreTrack) {
   far.points_L.front() = Eigen::Vector3d(600, 0, 0);
   EXPECT_FALSE(float_grid_fits(far, s.poses, options, cost, stages));
 }
+
+// The pair budget's stride against every stride counted by brute force: the least stride from the
+// minimum on whose pairs are within the budget, found in a few evaluations.
+TEST(Calibrate, PairBudgetThinningTakesTheLeastStrideWithinTheBudget) {
+  SimOptions sim;
+  sim.duration = 3;
+  sim.beam_step = deg2rad(0.5);
+  const SimLog log = simulate(sim);
+  const LidarLog scans = log.lidar_log();
+  const Trajectory poses = log.trajectory();
+  const CostOptions options;
+  const auto backend = [] { return make_opencl_backend(); };
+  std::vector<std::uint64_t> pairs(13);  // pairs[k]: every k-th return
+  for (std::size_t k = 1; k < pairs.size(); ++k) {
+    const LidarLog thinned = scans.thinned(k);
+    CostFunction cost(thinned, poses, options, backend());
+    pairs[k] = cost.evaluate(log.truth).pairs;
+    if (k > 1) ASSERT_LT(pairs[k], pairs[k - 1]) << "stride " << k;
+  }
+  // Every k-th of every j-th return is every jk-th: calibrate's stages thin from the log's stride.
+  EXPECT_EQ(scans.thinned(3).thinned(4).points_L, scans.thinned(12).points_L);
+
+  for (const std::size_t min_stride : {1, 2, 3}) {
+    for (std::size_t want = min_stride; want + 1 < pairs.size(); ++want) {
+      for (const std::uint64_t budget : {pairs[want], pairs[want] + 1, pairs[want] - 1}) {
+        std::size_t expected = min_stride;
+        while (pairs[expected] > budget) ++expected;
+        const PairBudgetThinning t =
+            stride_for_pair_budget(scans, poses, options, log.truth, budget, min_stride, backend);
+        EXPECT_EQ(t.stride, expected) << "budget " << budget << ", from " << min_stride;
+        EXPECT_EQ(t.pairs, pairs[t.stride]);
+        EXPECT_LE(t.evaluations, expected == min_stride ? 1 : 4);
+      }
+    }
+  }
+}

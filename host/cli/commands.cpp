@@ -152,7 +152,9 @@ struct CostFlags : CostModelFlags {
                     "Keep every k-th return of each scan, after range smoothing (1: all): about "
                     "k^2 fewer pairs for long logs; coarse --schedule stages thin further. auto: "
                     "the smallest k that leaves at most 300,000 points (bench/RESULTS.md: "
-                    "thinning to that cost no accuracy on the simulated logs)")
+                    "thinning to that cost no accuracy on the simulated logs), and more where "
+                    "that leaves over 150 M pairs within the radius at the start (near walls: "
+                    "a corridor); calibrate's coarse stages thin from the points' k")
         ->capture_default_str();
     cmd->add_option("--backend", backend, "Cost backend")
         ->check(CLI::IsMember({"cpu", "opencl"}))
@@ -173,24 +175,45 @@ struct CostFlags : CostModelFlags {
     return o;
   }
 
-  // The scans as the cost sees them: ranges smoothed, then thinned; *stride_used (when given)
-  // is the thinning applied, *raw (when given) the scans as read, *smoothed (when given) every
-  // return with its range smoothed (LidarLog::prepared). The flags are checked before the file
-  // is read.
-  LidarLog load_lidar(std::size_t* stride_used = nullptr, LidarLog* raw = nullptr,
-                      LidarLog* smoothed = nullptr) const {
+  // The scans for the cost, read and checked against the poses (check_overlap) at `at`.
+  struct Scans {
+    LidarLog raw;  // as read
+    LidarLog all;  // every return, its range smoothed (--smooth-ranges-deg; raw's without)
+    // --thin, or auto's least stride that leaves at most kAutoThinPoints points: calibrate's
+    // coarse stages thin further from it.
+    std::size_t point_stride = 1;
+    // --thin, or auto's least stride from point_stride on that also leaves at most kAutoThinPairs
+    // pairs within the cost's radius at `at` (stride_for_pair_budget): the cost's own.
+    std::size_t stride = 1;
+    LidarLog thinned(std::size_t k) const { return k > 1 ? all.thinned(k) : all; }
+  };
+  // The flags are checked before the file is read.
+  Scans read_scans(const Trajectory& trajectory, const CostOptions& options,
+                   const Calibration& at) const {
     const std::size_t fixed_stride = thin_stride_flag();
-    LidarLog log = load_scans(scans);
-    const std::size_t stride =
-        fixed_stride > 0
-            ? fixed_stride
-            : std::max<std::size_t>(1, (log.num_points() + kAutoThinPoints - 1) / kAutoThinPoints);
-    if (stride_used) *stride_used = stride;
-    LidarLog prepared = log.prepared(deg2rad(smooth_ranges_deg), stride, smoothed);
-    if (raw) *raw = std::move(log);
-    return prepared;
+    Scans out;
+    out.raw = load_scans(scans);
+    check_overlap(trajectory, out.raw, at.time_offset);
+    out.all = smooth_ranges_deg > 0 ? out.raw.prepared(deg2rad(smooth_ranges_deg), 1) : out.raw;
+    out.point_stride = out.stride =
+        fixed_stride > 0 ? fixed_stride
+                         : std::max<std::size_t>(
+                               1, (out.raw.num_points() + kAutoThinPoints - 1) / kAutoThinPoints);
+    if (fixed_stride == 0) {
+      out.stride = stride_for_pair_budget(out.all, trajectory, options, at, kAutoThinPairs,
+                                          out.point_stride, [&] { return make(); })
+                       .stride;
+    }
+    return out;
+  }
+  // The scans as the cost sees them at `at`: ranges smoothed, then thinned (Scans::stride).
+  LidarLog load_lidar(const Trajectory& trajectory, const CostOptions& options,
+                      const Calibration& at) const {
+    const Scans s = read_scans(trajectory, options, at);
+    return s.thinned(s.stride);
   }
   static constexpr std::size_t kAutoThinPoints = 300000;
+  static constexpr std::uint64_t kAutoThinPairs = 150000000;
 
   // --thin as a stride, 0 for auto.
   std::size_t thin_stride_flag() const {
@@ -290,8 +313,7 @@ void add_cost_command(CLI::App& app) {
     if (!std::isfinite(c.time_offset)) throw Error("--time-offset must be finite");
     CostOptions options;
     const Trajectory trajectory = flags->load_poses(&options);
-    const LidarLog log = flags->load_lidar();
-    flags->check_overlap(trajectory, log, c.time_offset);
+    const LidarLog log = flags->load_lidar(trajectory, options, c);
     CostFunction cost(log, trajectory, options, flags->make());
     cost.resolve_radius(c);
     // One evaluation warms up the device (buffers, first launch); the reported one is the second.
@@ -394,9 +416,9 @@ void add_calibrate_command(CLI::App& app) {
   cmd->add_option("--schedule", a->schedule,
                   "Coarse kernels searched first, each from the previous result: "
                   "sigma:radius[:stride],... in m, e.g. 0.2:0.6:4,0.1:0.3:2 (then "
-                  "--sigma/--radius); stride k keeps every k-th return of each scan. auto: 4x "
-                  "and 2x --sigma on every 8th and 4th of the returns --thin leaves; none: "
-                  "--sigma only")
+                  "--sigma/--radius); stride k keeps every k-th of the returns --thin leaves "
+                  "(auto: its cap on the points). auto: 4x and 2x --sigma on every 8th and 4th; "
+                  "none: --sigma only")
       ->capture_default_str();
   cmd->add_option("--coarse-kernel", a->coarse_kernel,
                   "The coarse stages' kernel: isotropic, or plane where --kernel gives the last "
@@ -487,14 +509,9 @@ void add_calibrate_command(CLI::App& app) {
     // The refinement reads the returns and poses as recorded.
     const bool refine = refines_on_planes(a->refine, flags->smooth_poses);
     Trajectory raw_trajectory;
-    LidarLog raw_log;
     const Trajectory trajectory =
         flags->load_poses(&cost_options, &white_rotation, refine ? &raw_trajectory : nullptr);
-    LidarLog smoothed_log;
-    std::size_t thin_used = 1;
-    const LidarLog log = flags->load_lidar(&thin_used, refine ? &raw_log : nullptr,
-                                           refine ? &smoothed_log : nullptr);
-    flags->check_overlap(trajectory, log, options.initial.time_offset);
+    const CostFlags::Scans scans = flags->read_scans(trajectory, cost_options, options.initial);
     if (!a->quiet) {
       options.progress = [](const CalibrationProgress& p) {
         if (p.evaluation % 20 == 0) {
@@ -504,17 +521,21 @@ void add_calibrate_command(CLI::App& app) {
       };
     }
     // The coarse stages only move the start of the last one, the search with the user's kernel.
+    // They thin from the point cap's stride (--schedule's strides multiply it); the last may thin
+    // further, to the pair budget of --thin auto.
     std::vector<KernelStage> all_stages = stages;
-    KernelStage last{cost_options.sigma, cost_options.radius};
+    for (KernelStage& stage : all_stages) stage.stride *= scans.point_stride;
+    KernelStage last{cost_options.sigma, cost_options.radius, scans.stride};
     last.skin = a->skin;
     all_stages.push_back(last);
     const std::string precision_requested = flags->precision;
     const bool grid = flags->backend == "opencl" && flags->neighbours == "grid";
-    flags->precision = flags->grid_float(grid, log, trajectory, options, cost_options, all_stages)
-                           ? "float"
-                           : "double";
+    flags->precision =
+        flags->grid_float(grid, scans.all, trajectory, options, cost_options, all_stages)
+            ? "float"
+            : "double";
     const CorrectedCalibrationReport corrected = calibrate_correcting_poses(
-        log, trajectory, cost_options, all_stages, options, [&] { return flags->make(); },
+        scans.all, trajectory, cost_options, all_stages, options, [&] { return flags->make(); },
         correction_rounds, white_rotation, PoseCorrectionOptions{});
     const CalibrationReport& r = corrected.calibration;
     Calibration result = r.result;
@@ -523,8 +544,8 @@ void add_calibrate_command(CLI::App& app) {
         a->refine, flags->smooth_poses,
         [&] {
           return refine_on_planes(
-              raw_log, raw_trajectory, trajectory, r.result, options.free, a->refinement,
-              association_from(smoothed_log, flags->smooth_ranges_deg, a->refinement));
+              scans.raw, raw_trajectory, trajectory, r.result, options.free, a->refinement,
+              association_from(scans.all, flags->smooth_ranges_deg, a->refinement));
         },
         [&](const Error& e) {
           refinement["method"] = "none";
@@ -611,7 +632,8 @@ void add_calibrate_command(CLI::App& app) {
         {"pose_sigma_rot_deg", flags->pose_sigma_rot_deg},
         {"smooth_poses", flags->smooth_poses},
         {"smooth_ranges_deg", flags->smooth_ranges_deg},
-        {"thin", thin_used},
+        {"thin", scans.stride},
+        {"thin_coarse_base", scans.point_stride},
         {"schedule", schedule},
         {"pose_correction", correction},
         {"refinement", refinement},
@@ -631,8 +653,9 @@ void add_calibrate_command(CLI::App& app) {
         static_cast<unsigned long long>(r.final_evaluation.pairs), radius,
         r.final_evaluation.scans_used, r.final_evaluation.scans_dropped, backend->name().c_str(),
         backend->device().c_str(), flags->precision.c_str());
-    if (thin_used > 1) {
-      std::printf("thinned: 1 return in %zu of each scan (--thin 1 keeps all)\n", thin_used);
+    if (scans.stride > 1) {
+      std::printf("thinned: 1 return in %zu of each scan%s (--thin 1 keeps all)\n", scans.stride,
+                  scans.stride > scans.point_stride ? ", to the pair budget of --thin auto" : "");
     }
     if (!corrected.corrections.empty()) {
       std::printf(
@@ -701,8 +724,7 @@ void add_sweep_command(CLI::App& app) {
     check_folder_writable(a->out);
     CostOptions cost_options;
     const Trajectory trajectory = flags->load_poses(&cost_options);
-    const LidarLog log = flags->load_lidar();
-    flags->check_overlap(trajectory, log, centre.time_offset);
+    const LidarLog log = flags->load_lidar(trajectory, cost_options, centre);
     CostFunction cost(log, trajectory, cost_options, flags->make());
     const auto samples = sweep(cost, centre, options);
     // The folder only once there is something to write in it.

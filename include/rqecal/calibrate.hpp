@@ -2,6 +2,7 @@
 // The calibration search: NLopt's bounded derivative-free local search (BOBYQA) over the free
 // parameters, restarted from its best point until a round no longer improves.
 #include <array>
+#include <cstdint>
 #include <functional>
 #include <memory>
 #include <optional>
@@ -111,6 +112,24 @@ constexpr double kCoarseStageXtol = 0.05;  // their xtol, in initial steps
 CalibrationReport calibrate_coarse_to_fine(
     const LidarLog& log, const Trajectory& trajectory, const CostOptions& cost_options,
     const std::vector<KernelStage>& stages, const CalibrateOptions& options,
+    const std::function<std::unique_ptr<CostBackend>()>& make_backend);
+
+// Thinning to a budget of pairs. The cost's time grows with the pairs within its radius, and a
+// cloud of near walls has several times the partners a point of an open one has (a corridor 1,240
+// at the radius, a room 320), so a cap on the points alone leaves such logs several times slower.
+struct PairBudgetThinning {
+  std::size_t stride = 1;   // every stride-th return of each scan (LidarLog::thinned)
+  std::uint64_t pairs = 0;  // the cost's pairs at that stride
+  int evaluations = 0;      // cost evaluations spent choosing it
+};
+// The smallest stride k >= min_stride at which `log`, thinned to every k-th return, has at most
+// max_pairs pairs within the cost's radius at `at`. The strides are tried from min_stride's count
+// scaled as pairs ~ k^-2 (k times fewer points, each with k times fewer partners along the other
+// scans), then stepped up or down by one evaluation each: about three evaluations in all. Taken
+// as falling with k, as it does but for a few pairs on small logs.
+PairBudgetThinning stride_for_pair_budget(
+    const LidarLog& log, const Trajectory& trajectory, const CostOptions& options,
+    const Calibration& at, std::uint64_t max_pairs, std::size_t min_stride,
     const std::function<std::unique_ptr<CostBackend>()>& make_backend);
 
 // An upper bound on the longest side of the world cloud anywhere in the search box, m: the
