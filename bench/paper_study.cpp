@@ -92,7 +92,8 @@ int run_study(int argc, char** argv) {
   // Shown as SimOptions' default; applied only when given, so the default keeps its own bits.
   double motion_rotation_deg = rad2deg(SimOptions{}.motion_rotation);
   double motion_translation = SimOptions{}.motion_translation;
-  int restarts = CalibrateOptions{}.restarts, coarse_restarts = -1;
+  std::string restarts = "auto";
+  int coarse_restarts = -1;
   double xtol = CalibrateOptions{}.xtol;
   std::size_t coarse_stride_factor = 1;
   bool planes_coarse = false;
@@ -155,9 +156,9 @@ int run_study(int argc, char** argv) {
                  "Fail (exit 1) when a run's error exceeds these: x,y,z,roll,pitch,yaw,scale in "
                  "mm, deg, 1e-3 (the reduced study's ctest)");
   app.add_option("--restarts", restarts,
-                 "Further search rounds from the best point in each stage (rqecal --restarts)")
-      ->capture_default_str()
-      ->check(CLI::NonNegativeNumber);
+                 "Further search rounds from the best point in the final stage (rqecal "
+                 "--restarts; auto: none where the result is refined on planes, else 2)")
+      ->capture_default_str();
   app.add_option("--xtol", xtol, "The final stage's tolerance in initial steps (rqecal --xtol)")
       ->capture_default_str();
   app.add_option("--coarse-restarts", coarse_restarts,
@@ -265,6 +266,8 @@ int run_study(int argc, char** argv) {
   model.add(&app);
   CLI11_PARSE(app, argc, argv);
   const CostOptions study_options = model.cost_options();  // checked before the first run
+  const int search_restarts_used =
+      rqecal::cli::search_restarts(restarts, refines_on_planes(refine, smooth));
   OpenClOptions grid;
   std::array<double, 7> bounds;
   bounds.fill(INFINITY);
@@ -369,7 +372,7 @@ int run_study(int argc, char** argv) {
       options.initial = log.initial;
       if (fix_scale) options.initial.scale = log.truth.scale;
       options.free[kScale] = !fix_scale;
-      options.restarts = restarts;
+      options.restarts = search_restarts_used;
       options.xtol = xtol;
       std::vector<KernelStage> stages;
       if (schedule == "auto") {
@@ -539,7 +542,7 @@ int run_study(int argc, char** argv) {
       unless(motion_translation == SimOptions{}.motion_translation,
              ", platform translation amplitude " + format_g(motion_translation) + " m");
   const std::string search_note =
-      unless(restarts == CalibrateOptions{}.restarts, ", restarts " + std::to_string(restarts)) +
+      unless(restarts == "auto", ", restarts " + std::to_string(search_restarts_used)) +
       unless(xtol == CalibrateOptions{}.xtol, ", xtol " + format_g(xtol)) +
       unless(study_options.min_scan_gap == CostOptions{}.min_scan_gap,
              ", scan gap " + std::to_string(study_options.min_scan_gap));

@@ -190,6 +190,7 @@ TEST(Cli, CalibrateRefinesOnPlanes) {
     const nlohmann::json j = nlohmann::json::parse(f);
     EXPECT_EQ(j["refinement"]["method"], "none");
     EXPECT_EQ(j["refinement"]["requested"], "auto");
+    EXPECT_EQ(j["restarts"], 2);  // --restarts auto: the search's result is the answer
   }
   r = run("calibrate" + input + " --refine planes");
   ASSERT_EQ(r.code, 0) << r.output;
@@ -198,6 +199,7 @@ TEST(Cli, CalibrateRefinesOnPlanes) {
   const nlohmann::json j = nlohmann::json::parse(out);
   const nlohmann::json& refinement = j["refinement"];
   EXPECT_EQ(refinement["method"], "planes");
+  EXPECT_EQ(j["restarts"], 0);  // --restarts auto: the refinement moves the result past them
   EXPECT_EQ(refinement["voxel_grids"], 1);
   EXPECT_GT(refinement["patches"].get<int>(), 100);
   EXPECT_GT(refinement["returns_on_patches"].get<double>(),
@@ -311,6 +313,10 @@ TEST(Cli, UnknownOptionsAndNamesAreRejected) {
         << xtol << ": " << r.output;
   }
   for (const char* rounds : {"-1", "1.5", "x", "101"}) {
+    r = run(base + "--restarts " + rounds);
+    EXPECT_NE(r.code, 0) << rounds;
+    EXPECT_NE(r.output.find("--restarts: expected auto or a whole number"), std::string::npos)
+        << rounds << ": " << r.output;
     r = run(base + "--correct-poses " + rounds);
     EXPECT_NE(r.code, 0) << rounds;
     EXPECT_NE(r.output.find("--correct-poses: expected auto or a whole number"), std::string::npos)

@@ -355,7 +355,7 @@ void add_calibrate_command(CLI::App& app) {
   flags->add(cmd);
   struct Args {
     std::string init, estimate = "scale", fix, out, schedule = "auto", correct_poses = "auto";
-    std::string coarse_kernel = "isotropic", refine = "auto";
+    std::string coarse_kernel = "isotropic", refine = "auto", restarts = "auto";
     CalibrateOptions options;
     PlaneRefinementOptions refinement;
     double max_rotation_deg = 20, step_rotation_deg = 2, time_offset = 0, skin = -1;
@@ -393,8 +393,10 @@ void add_calibrate_command(CLI::App& app) {
       ->capture_default_str();
   cmd->add_option("--max-evals", a->options.max_evaluations, "Most cost evaluations")
       ->capture_default_str();
-  cmd->add_option("--restarts", a->options.restarts,
-                  "Further search rounds from the best point, each with half the step")
+  cmd->add_option("--restarts", a->restarts,
+                  "Further search rounds from the best point, each with half the step. auto: "
+                  "none where the result is refined on planes (--refine), which moves it past "
+                  "what they polish (0.64x the evaluations, bench/RESULTS.md), else 2")
       ->capture_default_str();
   std::ostringstream coarse_xtol;
   coarse_xtol << kCoarseStageXtol;
@@ -465,6 +467,8 @@ void add_calibrate_command(CLI::App& app) {
     }
     CalibrateOptions options = a->options;
     options.initial = parse_calibration("--init", a->init, true);
+    options.restarts =
+        search_restarts(a->restarts, refines_on_planes(a->refine, flags->smooth_poses));
     options.initial.time_offset = a->time_offset;
     options.max_rotation = deg2rad(a->max_rotation_deg);
     options.step_rotation = deg2rad(a->step_rotation_deg);
@@ -603,6 +607,7 @@ void add_calibrate_command(CLI::App& app) {
         {"final_cost", r.final_cost},
         {"evaluations", r.evaluations},
         {"rounds", r.rounds},
+        {"restarts", options.restarts},
         {"seconds", r.seconds},
         {"seconds_in_cost", r.seconds_in_cost},
         {"termination", r.termination},
@@ -671,7 +676,11 @@ void add_calibrate_command(CLI::App& app) {
                   refined_report->patches, refined_report->returns_on_patches,
                   refined_report->returns, 1e3 * refined_report->range_noise);
     } else if (refinement.contains("skipped")) {
-      std::printf("not refined: %s\n", refinement["skipped"].get<std::string>().c_str());
+      std::printf("not refined: %s%s\n", refinement["skipped"].get<std::string>().c_str(),
+                  a->restarts == "auto" && options.restarts == 0
+                      ? " (the search ran without restarts, as for a refinement: --restarts 2 "
+                        "may take z nearer)"
+                      : "");
     }
     if (!a->out.empty()) std::printf("wrote %s\n", a->out.c_str());
   });

@@ -34,6 +34,15 @@ bool refines_on_planes(const std::string& mode, double smooth_poses) {
   return mode == "planes" || (mode == "auto" && smooth_poses > 0);
 }
 
+int search_restarts(const std::string& flag, bool refines) {
+  if (flag == "auto") return refines ? 0 : CalibrateOptions{}.restarts;
+  double k = 0;
+  if (!parse_finite(flag, &k) || !(k >= 0) || k != std::floor(k) || k > 100) {
+    throw Error("--restarts: expected auto or a whole number from 0 to 100, got '" + flag + "'");
+  }
+  return static_cast<int>(k);
+}
+
 const LidarLog* association_from(const LidarLog& smoothed, double smooth_ranges_deg,
                                  const PlaneRefinementOptions& refinement) {
   return smooth_ranges_deg > 0 && deg2rad(smooth_ranges_deg) == refinement.association_half_angle
