@@ -393,10 +393,11 @@ void add_calibrate_command(CLI::App& app) {
       ->capture_default_str();
   cmd->add_option("--max-evals", a->options.max_evaluations, "Most cost evaluations")
       ->capture_default_str();
-  cmd->add_option("--restarts", a->restarts,
-                  "Further search rounds from the best point, each with half the step. auto: "
-                  "none where the result is refined on planes (--refine), which moves it past "
-                  "what they polish (0.64x the evaluations, bench/RESULTS.md), else 2")
+  cmd->add_option(
+         "--restarts", a->restarts,
+         "Further search rounds from the best point, each with half the step. auto: "
+         "none where the result is refined on planes (--refine), which moves it past "
+         "what they polish (0.70x the evaluations over the study, bench/RESULTS.md), else 2")
       ->capture_default_str();
   std::ostringstream coarse_xtol;
   coarse_xtol << kCoarseStageXtol;

@@ -28,7 +28,7 @@ std::string format_g(double v);
 bool refines_on_planes(const std::string& mode, double smooth_poses);
 // --restarts `flag`, a whole number from 0 to 100 or auto, for a search whose result is refined on
 // planes (`refines`) or not: auto takes none before the refinement, which moves the result past
-// what the restarts polished (over the paper's study 0.64x the evaluations, every error within
+// what the restarts polished (over the paper's study 0.70x the evaluations, every error within
 // its spread: bench/RESULTS.md), and CalibrateOptions' two otherwise. Throws rqecal::Error.
 int search_restarts(const std::string& flag, bool refines);
 // The plane refinement as --refine `mode` asks: `refine`'s report, or none where it is not asked
