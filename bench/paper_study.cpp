@@ -94,7 +94,7 @@ int run_study(int argc, char** argv) {
   double motion_translation = SimOptions{}.motion_translation;
   std::string restarts = "auto";
   int coarse_restarts = -1;
-  double xtol = CalibrateOptions{}.xtol;
+  std::string xtol = "auto";
   std::size_t coarse_stride_factor = 1;
   bool planes_coarse = false;
   std::string rounds_csv, before_csv, residual_csv;
@@ -159,7 +159,9 @@ int run_study(int argc, char** argv) {
                  "Further search rounds from the best point in the final stage (rqecal "
                  "--restarts; auto: none where the result is refined on planes, else 2)")
       ->capture_default_str();
-  app.add_option("--xtol", xtol, "The final stage's tolerance in initial steps (rqecal --xtol)")
+  app.add_option("--xtol", xtol,
+                 "The final stage's tolerance in initial steps (rqecal --xtol; auto: the coarse "
+                 "stages' where the result is refined on planes, else 0.01)")
       ->capture_default_str();
   app.add_option("--coarse-restarts", coarse_restarts,
                  "Restarts in the coarse stages (-1: the schedule's own, 0; as rqecal calibrate)")
@@ -268,6 +270,7 @@ int run_study(int argc, char** argv) {
   const CostOptions study_options = model.cost_options();  // checked before the first run
   const int search_restarts_used =
       rqecal::cli::search_restarts(restarts, refines_on_planes(refine, smooth));
+  const double search_xtol_used = rqecal::cli::search_xtol(xtol, refines_on_planes(refine, smooth));
   OpenClOptions grid;
   std::array<double, 7> bounds;
   bounds.fill(INFINITY);
@@ -373,7 +376,7 @@ int run_study(int argc, char** argv) {
       if (fix_scale) options.initial.scale = log.truth.scale;
       options.free[kScale] = !fix_scale;
       options.restarts = search_restarts_used;
-      options.xtol = xtol;
+      options.xtol = search_xtol_used;
       std::vector<KernelStage> stages;
       if (schedule == "auto") {
         stages = default_coarse_stages(cost_options.sigma, cost_options.radius);
@@ -543,7 +546,7 @@ int run_study(int argc, char** argv) {
              ", platform translation amplitude " + format_g(motion_translation) + " m");
   const std::string search_note =
       unless(restarts == "auto", ", restarts " + std::to_string(search_restarts_used)) +
-      unless(xtol == CalibrateOptions{}.xtol, ", xtol " + format_g(xtol)) +
+      unless(xtol == "auto", ", xtol " + format_g(search_xtol_used)) +
       unless(study_options.min_scan_gap == CostOptions{}.min_scan_gap,
              ", scan gap " + std::to_string(study_options.min_scan_gap));
   const std::string stride_note =

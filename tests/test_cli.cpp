@@ -191,6 +191,7 @@ TEST(Cli, CalibrateRefinesOnPlanes) {
     EXPECT_EQ(j["refinement"]["method"], "none");
     EXPECT_EQ(j["refinement"]["requested"], "auto");
     EXPECT_EQ(j["restarts"], 2);  // --restarts auto: the search's result is the answer
+    EXPECT_EQ(j["xtol"], 0.01);   // --xtol auto likewise
   }
   r = run("calibrate" + input + " --refine planes");
   ASSERT_EQ(r.code, 0) << r.output;
@@ -200,6 +201,7 @@ TEST(Cli, CalibrateRefinesOnPlanes) {
   const nlohmann::json& refinement = j["refinement"];
   EXPECT_EQ(refinement["method"], "planes");
   EXPECT_EQ(j["restarts"], 0);  // --restarts auto: the refinement moves the result past them
+  EXPECT_EQ(j["xtol"], 0.05);   // --xtol auto: the coarse stages' tolerance
   EXPECT_EQ(refinement["voxel_grids"], 1);
   EXPECT_GT(refinement["patches"].get<int>(), 100);
   EXPECT_GT(refinement["returns_on_patches"].get<double>(),

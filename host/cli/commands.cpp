@@ -356,6 +356,7 @@ void add_calibrate_command(CLI::App& app) {
   struct Args {
     std::string init, estimate = "scale", fix, out, schedule = "auto", correct_poses = "auto";
     std::string coarse_kernel = "isotropic", refine = "auto", restarts = "auto";
+    std::string xtol = "auto";
     CalibrateOptions options;
     PlaneRefinementOptions refinement;
     double max_rotation_deg = 20, step_rotation_deg = 2, time_offset = 0, skin = -1;
@@ -401,10 +402,12 @@ void add_calibrate_command(CLI::App& app) {
       ->capture_default_str();
   std::ostringstream coarse_xtol;
   coarse_xtol << kCoarseStageXtol;
-  cmd->add_option("--xtol", a->options.xtol,
+  cmd->add_option("--xtol", a->xtol,
                   "The final stage stops when a step moves every parameter less than this "
-                  "fraction of its initial step (the auto schedule's coarse stages stop at " +
-                      coarse_xtol.str() + ")")
+                  "fraction of its initial step. auto: " +
+                      coarse_xtol.str() +
+                      ", as the auto schedule's coarse stages, where the result is refined on "
+                      "planes (0.84x the evaluations, bench/RESULTS.md), else 0.01")
       ->capture_default_str();
   cmd->add_option(
          "--skin", a->skin,
@@ -468,8 +471,9 @@ void add_calibrate_command(CLI::App& app) {
     }
     CalibrateOptions options = a->options;
     options.initial = parse_calibration("--init", a->init, true);
-    options.restarts =
-        search_restarts(a->restarts, refines_on_planes(a->refine, flags->smooth_poses));
+    const bool refine = refines_on_planes(a->refine, flags->smooth_poses);
+    options.restarts = search_restarts(a->restarts, refine);
+    options.xtol = search_xtol(a->xtol, refine);
     options.initial.time_offset = a->time_offset;
     options.max_rotation = deg2rad(a->max_rotation_deg);
     options.step_rotation = deg2rad(a->step_rotation_deg);
@@ -512,7 +516,6 @@ void add_calibrate_command(CLI::App& app) {
     CostOptions cost_options;
     double white_rotation = 0;
     // The refinement reads the returns and poses as recorded.
-    const bool refine = refines_on_planes(a->refine, flags->smooth_poses);
     Trajectory raw_trajectory;
     const Trajectory trajectory =
         flags->load_poses(&cost_options, &white_rotation, refine ? &raw_trajectory : nullptr);
@@ -609,6 +612,7 @@ void add_calibrate_command(CLI::App& app) {
         {"evaluations", r.evaluations},
         {"rounds", r.rounds},
         {"restarts", options.restarts},
+        {"xtol", options.xtol},
         {"seconds", r.seconds},
         {"seconds_in_cost", r.seconds_in_cost},
         {"termination", r.termination},

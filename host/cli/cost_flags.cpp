@@ -43,6 +43,15 @@ int search_restarts(const std::string& flag, bool refines) {
   return static_cast<int>(k);
 }
 
+double search_xtol(const std::string& flag, bool refines) {
+  if (flag == "auto") return refines ? kCoarseStageXtol : CalibrateOptions{}.xtol;
+  double x = 0;
+  if (!parse_finite(flag, &x) || !(x > 0)) {
+    throw Error("xtol must be positive (or auto), got '" + flag + "'");
+  }
+  return x;
+}
+
 const LidarLog* association_from(const LidarLog& smoothed, double smooth_ranges_deg,
                                  const PlaneRefinementOptions& refinement) {
   return smooth_ranges_deg > 0 && deg2rad(smooth_ranges_deg) == refinement.association_half_angle

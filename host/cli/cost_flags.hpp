@@ -31,6 +31,10 @@ bool refines_on_planes(const std::string& mode, double smooth_poses);
 // what the restarts polished (over the paper's study 0.70x the evaluations, every error within
 // its spread: bench/RESULTS.md), and CalibrateOptions' two otherwise. Throws rqecal::Error.
 int search_restarts(const std::string& flag, bool refines);
+// --xtol `flag`, a positive number or auto, likewise: auto stops the final stage at the coarse
+// stages' kCoarseStageXtol before the refinement (over the paper's study 0.84x the evaluations,
+// 0.63x the time, every error within its spread: bench/RESULTS.md), else at CalibrateOptions'.
+double search_xtol(const std::string& flag, bool refines);
 // The plane refinement as --refine `mode` asks: `refine`'s report, or none where it is not asked
 // for. Where `refine` throws rqecal::Error (too few returns on planes), planes passes it on and
 // auto hands it to `skipped` and keeps the search's result (none).
