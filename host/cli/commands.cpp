@@ -682,9 +682,9 @@ void add_calibrate_command(CLI::App& app) {
                   refined_report->returns, 1e3 * refined_report->range_noise);
     } else if (refinement.contains("skipped")) {
       std::printf("not refined: %s%s\n", refinement["skipped"].get<std::string>().c_str(),
-                  a->restarts == "auto" && options.restarts == 0
-                      ? " (the search ran without restarts, as for a refinement: --restarts 2 "
-                        "may take z nearer)"
+                  a->restarts == "auto" && a->xtol == "auto"
+                      ? " (the search stopped early, as for a refinement: --restarts 2 --xtol "
+                        "0.01 may take z nearer)"
                       : "");
     }
     if (!a->out.empty()) std::printf("wrote %s\n", a->out.c_str());
