@@ -268,9 +268,9 @@ int run_study(int argc, char** argv) {
   model.add(&app);
   CLI11_PARSE(app, argc, argv);
   const CostOptions study_options = model.cost_options();  // checked before the first run
-  const int search_restarts_used =
-      rqecal::cli::search_restarts(restarts, refines_on_planes(refine, smooth));
-  const double search_xtol_used = rqecal::cli::search_xtol(xtol, refines_on_planes(refine, smooth));
+  const bool refines = refines_on_planes(refine, smooth);
+  const int search_restarts_used = rqecal::cli::search_restarts(restarts, refines);
+  const double search_xtol_used = rqecal::cli::search_xtol(xtol, refines);
   OpenClOptions grid;
   std::array<double, 7> bounds;
   bounds.fill(INFINITY);
@@ -552,9 +552,8 @@ int run_study(int argc, char** argv) {
   const std::string stride_note =
       unless(coarse_stride_factor == 1,
              ", coarse strides x" + std::to_string(coarse_stride_factor)) +
-      unless(!refines_on_planes(refine, smooth),
-             ", then refined on planes (--refine " + refine +
-                 std::string(refine_from_truth ? ", from near the truth" : "") + ")");
+      unless(!refines, ", then refined on planes (--refine " + refine +
+                           std::string(refine_from_truth ? ", from near the truth" : "") + ")");
   const CostOptions& resolved = study_options;
   const std::string kernel_note =
       !resolved.plane_kernel

@@ -177,15 +177,16 @@ struct CostFlags : CostModelFlags {
 
   // The scans for the cost, read and checked against the poses (check_overlap) at `at`.
   struct Scans {
-    LidarLog raw;  // as read
-    LidarLog all;  // every return, its range smoothed (--smooth-ranges-deg; raw's without)
+    LidarLog raw;       // as read
+    LidarLog smoothed;  // every return, its range smoothed (--smooth-ranges-deg); empty without
     // --thin, or auto's least stride that leaves at most kAutoThinPoints points: calibrate's
     // coarse stages thin further from it.
     std::size_t point_stride = 1;
     // --thin, or auto's least stride from point_stride on that also leaves at most kAutoThinPairs
     // pairs within the cost's radius at `at` (stride_for_pair_budget): the cost's own.
     std::size_t stride = 1;
-    LidarLog thinned(std::size_t k) const { return k > 1 ? all.thinned(k) : all; }
+    // Every return before thinning: smoothed, or as read without smoothing.
+    const LidarLog& all() const { return smoothed.num_scans() > 0 ? smoothed : raw; }
   };
   // The flags are checked before the file is read.
   Scans read_scans(const Trajectory& trajectory, const CostOptions& options,
@@ -194,13 +195,13 @@ struct CostFlags : CostModelFlags {
     Scans out;
     out.raw = load_scans(scans);
     check_overlap(trajectory, out.raw, at.time_offset);
-    out.all = smooth_ranges_deg > 0 ? out.raw.prepared(deg2rad(smooth_ranges_deg), 1) : out.raw;
+    if (smooth_ranges_deg > 0) out.smoothed = out.raw.prepared(deg2rad(smooth_ranges_deg), 1);
     out.point_stride = out.stride =
         fixed_stride > 0 ? fixed_stride
                          : std::max<std::size_t>(
                                1, (out.raw.num_points() + kAutoThinPoints - 1) / kAutoThinPoints);
     if (fixed_stride == 0) {
-      out.stride = stride_for_pair_budget(out.all, trajectory, options, at, kAutoThinPairs,
+      out.stride = stride_for_pair_budget(out.all(), trajectory, options, at, kAutoThinPairs,
                                           out.point_stride, [&] { return make(); })
                        .stride;
     }
@@ -209,8 +210,9 @@ struct CostFlags : CostModelFlags {
   // The scans as the cost sees them at `at`: ranges smoothed, then thinned (Scans::stride).
   LidarLog load_lidar(const Trajectory& trajectory, const CostOptions& options,
                       const Calibration& at) const {
-    const Scans s = read_scans(trajectory, options, at);
-    return s.thinned(s.stride);
+    Scans s = read_scans(trajectory, options, at);
+    if (s.stride > 1) return s.all().thinned(s.stride);
+    return std::move(s.smoothed.num_scans() > 0 ? s.smoothed : s.raw);
   }
   static constexpr std::size_t kAutoThinPoints = 300000;
   static constexpr std::uint64_t kAutoThinPairs = 150000000;
@@ -539,11 +541,11 @@ void add_calibrate_command(CLI::App& app) {
     const std::string precision_requested = flags->precision;
     const bool grid = flags->backend == "opencl" && flags->neighbours == "grid";
     flags->precision =
-        flags->grid_float(grid, scans.all, trajectory, options, cost_options, all_stages)
+        flags->grid_float(grid, scans.all(), trajectory, options, cost_options, all_stages)
             ? "float"
             : "double";
     const CorrectedCalibrationReport corrected = calibrate_correcting_poses(
-        scans.all, trajectory, cost_options, all_stages, options, [&] { return flags->make(); },
+        scans.all(), trajectory, cost_options, all_stages, options, [&] { return flags->make(); },
         correction_rounds, white_rotation, PoseCorrectionOptions{});
     const CalibrationReport& r = corrected.calibration;
     Calibration result = r.result;
@@ -553,7 +555,7 @@ void add_calibrate_command(CLI::App& app) {
         [&] {
           return refine_on_planes(
               scans.raw, raw_trajectory, trajectory, r.result, options.free, a->refinement,
-              association_from(scans.all, flags->smooth_ranges_deg, a->refinement));
+              association_from(scans.all(), flags->smooth_ranges_deg, a->refinement));
         },
         [&](const Error& e) {
           refinement["method"] = "none";

@@ -22,10 +22,10 @@ class Trajectory {
   double begin_time() const { return poses_.front().stamp; }
   double end_time() const { return poses_.back().stamp; }
 
-  // Pose at time t between the two bracketing poses: linear in translation, slerp in rotation.
   // Whether t lies within [begin_time(), end_time()], where interpolate gives a pose.
   bool covers(double t) const { return !poses_.empty() && t >= begin_time() && t <= end_time(); }
-  // Returns false when t lies outside [begin_time(), end_time()] (!covers(t)).
+  // Pose at time t between the two bracketing poses: linear in translation, slerp in rotation.
+  // Returns false where !covers(t).
   bool interpolate(double t, Eigen::Quaterniond* q_G_C, Eigen::Vector3d* t_G_C) const;
 
  private:
