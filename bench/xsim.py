@@ -238,8 +238,11 @@ class Wander:
 
 # ---------------------------------------------------------------- log
 def simulate(world_name, seed, duration, out, noise_pos=0.05, noise_rot_deg=1.0, scale=None,
-             yaw=None, motion_name='wander', range_noise=0.05):
+             yaw=None, motion_name='wander', range_noise=0.05, noise_seed=None):
     rng = np.random.default_rng(seed)
+    # The range and pose noise from their own generator where noise_seed is given: the same
+    # world, motion and truth under other noise draws (Monte Carlo over the noise alone).
+    noise_rng = rng if noise_seed is None else np.random.default_rng([seed, noise_seed])
     world = make_world(world_name, rng)
     motion = (Wander if motion_name == 'wander' else Loop)(rng, world_name)
     # The world frame of the egomotion sensor: turned and moved from the simulator's.
@@ -278,7 +281,7 @@ def simulate(world_name, seed, duration, out, noise_pos=0.05, noise_rot_deg=1.0,
             R, pos = motion.pose(t)
             origin = pos + R.apply(t_C_L)
             ranges = cast(origin, (R * R_C_L).apply(dirs_L), world, range_max)
-            ranges = ranges + range_noise * rng.standard_normal(n_beams)
+            ranges = ranges + range_noise * noise_rng.standard_normal(n_beams)
             text = ' '.join('nan' if not np.isfinite(r) else f'{r:.4f}' for r in ranges)
             f.write(f'{T0 + t:.6f} {-fov / 2:.10f} {step:.12f} 0.1 {range_max} {text}\n')
     with open(os.path.join(out, 'poses.txt'), 'w') as f:
@@ -286,8 +289,8 @@ def simulate(world_name, seed, duration, out, noise_pos=0.05, noise_rot_deg=1.0,
         for j in range(-100, int(duration * 200) + 101):
             t = j / 200.0
             R, pos = motion.pose(t)
-            R = R * Rotation.from_rotvec(np.radians(noise_rot_deg) * rng.standard_normal(3))
-            pos = pos + noise_pos * rng.standard_normal(3)
+            R = R * Rotation.from_rotvec(np.radians(noise_rot_deg) * noise_rng.standard_normal(3))
+            pos = pos + noise_pos * noise_rng.standard_normal(3)
             p = (G_R_W.apply(pos) + G_t_W) / scale
             q = (G_R_W * R).as_quat()
             f.write(f'{T0 + t:.6f} {p[0]:.7f} {p[1]:.7f} {p[2]:.7f} '
@@ -308,6 +311,9 @@ def main():
     ap = argparse.ArgumentParser(description=__doc__.split('\n')[0])
     ap.add_argument('--world', default='hall', help='hall, street, yard, corridor, atrium or orchard')
     ap.add_argument('--seed', type=int, default=1)
+    ap.add_argument('--noise-seed', type=int,
+                    help="seed of the range and pose noise alone (default: --seed's own draws); "
+                         "the world, motion and truth stay --seed's (the start's signs differ)")
     ap.add_argument('--duration', type=float, default=20, help='s')
     ap.add_argument('--out', required=True, help='output folder')
     ap.add_argument('--pose-noise-pos', type=float, default=0.05, help='m, per pose and axis')
@@ -321,7 +327,7 @@ def main():
                          'with tilt, heave and a wobble in yaw')
     a = ap.parse_args()
     simulate(a.world, a.seed, a.duration, a.out, a.pose_noise_pos, a.pose_noise_rot_deg,
-             a.scale, a.yaw, a.motion, a.range_noise)
+             a.scale, a.yaw, a.motion, a.range_noise, a.noise_seed)
 
 
 if __name__ == '__main__':
