@@ -187,6 +187,7 @@ struct CostFlags : CostModelFlags {
     std::size_t stride = 1;
     // Every return before thinning: smoothed, or as read without smoothing.
     const LidarLog& all() const { return smoothed.num_scans() > 0 ? smoothed : raw; }
+    LidarLog& all() { return smoothed.num_scans() > 0 ? smoothed : raw; }
   };
   // The flags are checked before the file is read.
   Scans read_scans(const Trajectory& trajectory, const CostOptions& options,
@@ -212,7 +213,7 @@ struct CostFlags : CostModelFlags {
                       const Calibration& at) const {
     Scans s = read_scans(trajectory, options, at);
     if (s.stride > 1) return s.all().thinned(s.stride);
-    return std::move(s.smoothed.num_scans() > 0 ? s.smoothed : s.raw);
+    return std::move(s.all());
   }
   static constexpr std::size_t kAutoThinPoints = 300000;
   static constexpr std::uint64_t kAutoThinPairs = 150000000;
@@ -506,15 +507,9 @@ void add_calibrate_command(CLI::App& app) {
       for (const std::string& item : split_list(a->schedule)) stages.push_back(parse_stage(item));
     }
     for (KernelStage& stage : stages) stage.planes = a->coarse_kernel == "plane";
-    int correction_rounds = flags->smooth_poses > 0 ? kDefaultPoseCorrectionRounds : 0;
-    if (a->correct_poses != "auto") {
-      double k = 0;
-      if (!parse_finite(a->correct_poses, &k) || !(k >= 0) || k != std::floor(k) || k > 100) {
-        throw Error("--correct-poses: expected auto or a whole number from 0 to 100, got '" +
-                    a->correct_poses + "'");
-      }
-      correction_rounds = static_cast<int>(k);
-    }
+    const int correction_rounds =
+        parse_auto_count("--correct-poses", a->correct_poses,
+                         flags->smooth_poses > 0 ? kDefaultPoseCorrectionRounds : 0);
     CostOptions cost_options;
     double white_rotation = 0;
     // The refinement reads the returns and poses as recorded.

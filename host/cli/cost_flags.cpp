@@ -34,13 +34,17 @@ bool refines_on_planes(const std::string& mode, double smooth_poses) {
   return mode == "planes" || (mode == "auto" && smooth_poses > 0);
 }
 
-int search_restarts(const std::string& flag, bool refines) {
-  if (flag == "auto") return refines ? 0 : CalibrateOptions{}.restarts;
+int parse_auto_count(const std::string& name, const std::string& flag, int automatic) {
+  if (flag == "auto") return automatic;
   double k = 0;
   if (!parse_finite(flag, &k) || !(k >= 0) || k != std::floor(k) || k > 100) {
-    throw Error("--restarts: expected auto or a whole number from 0 to 100, got '" + flag + "'");
+    throw Error(name + ": expected auto or a whole number from 0 to 100, got '" + flag + "'");
   }
   return static_cast<int>(k);
+}
+
+int search_restarts(const std::string& flag, bool refines) {
+  return parse_auto_count("--restarts", flag, refines ? 0 : CalibrateOptions{}.restarts);
 }
 
 double search_xtol(const std::string& flag, bool refines) {

@@ -26,6 +26,9 @@ std::string format_g(double v);
 // Whether --refine `mode` refines on planes: planes, or auto where the poses are smoothed
 // (`smooth_poses` > 0 s).
 bool refines_on_planes(const std::string& mode, double smooth_poses);
+// Option `name`'s value `flag`: auto (`automatic`) or a whole number from 0 to 100. Throws
+// rqecal::Error naming the option.
+int parse_auto_count(const std::string& name, const std::string& flag, int automatic);
 // --restarts `flag`, a whole number from 0 to 100 or auto, for a search whose result is refined on
 // planes (`refines`) or not: auto takes none before the refinement, which moves the result past
 // what the restarts polished (over the paper's study 0.70x the evaluations, every error within
