@@ -458,9 +458,19 @@ void add_calibrate_command(CLI::App& app) {
                   "refinement's time grows with them")
       ->check(CLI::Range(1, 16))
       ->capture_default_str();
+  cmd->add_option("--refine-flatness", a->refinement.patch_flatness,
+                  "The refinement's patches: voxels whose returns lie within this of a plane (m, "
+                  "the smallest principal std; halved up to twice until they do)")
+      ->check(CLI::Range(0.001, 1.0))
+      ->capture_default_str();
+  cmd->add_option("--refine-patch", a->refinement.patch_size,
+                  "The refinement's largest patch: the voxels' edge before halving, m")
+      ->check(CLI::Range(0.05, 20.0))
+      ->capture_default_str();
   cmd->add_option("--refine-first-flatness", a->refinement.first_round_flatness,
                   "The refinement's first association round finds its patches flat within this "
-                  "(m; the later rounds 0.04). 0.1 pulls in a tilt left a degree or two off where "
+                  "(m; never below --refine-flatness, which the later rounds use). 0.1 pulls in "
+                  "a tilt left a degree or two off where "
                   "the walls are all parallel (a corridor: 1.6 -> 0.1 deg), at a small cost "
                   "elsewhere (docs/cost.md, \"Harder worlds\")")
       ->check(CLI::Range(0.001, 1.0))
@@ -561,6 +571,8 @@ void add_calibrate_command(CLI::App& app) {
       result = refined.result;
       refinement["before"] = calibration_json(r.result);
       refinement["voxel_grids"] = a->refinement.voxel_grids;
+      refinement["patch_size_m"] = a->refinement.patch_size;
+      refinement["patch_flatness_m"] = a->refinement.patch_flatness;
       refinement["patches"] = refined.patches;
       refinement["returns"] = refined.returns;
       refinement["returns_on_patches"] = refined.returns_on_patches;
