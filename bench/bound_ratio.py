@@ -14,7 +14,9 @@ rms of error / bound std, which is 1 for an efficient unbiased estimator. Prints
 import argparse
 import csv
 import math
+import os
 import random
+import sys
 
 COLUMNS = [("x mm", "x_mm", "std_x_mm"), ("y mm", "y_mm", "std_y_mm"), ("z mm", "z_mm", "std_z_mm"),
            ("roll °", "roll_deg", "std_roll_deg"), ("pitch °", "pitch_deg", "std_pitch_deg"),
@@ -24,18 +26,22 @@ MEAN_ABS = math.sqrt(2 / math.pi)  # a Gaussian's mean absolute value over its s
 
 def read_runs(path, columns):
     """{(env, seed): {column: value}} of a CSV, or SystemExit naming the file and line."""
-    runs = {}
-    with open(path, newline="") as f:
+    runs, tool = {}, os.path.basename(sys.argv[0])
+    try:
+        f = open(path, newline="")
+    except OSError as e:
+        raise SystemExit(f"{tool}: {path}: {e.strerror}")
+    with f:
         reader = csv.DictReader(f)
         env = "env" if "env" in (reader.fieldnames or []) else "world"
         missing = [c for c in [env, "seed"] + columns if c not in (reader.fieldnames or [])]
         if missing:
-            raise SystemExit(f"bound_ratio.py: {path}: no column {', '.join(missing)}")
+            raise SystemExit(f"{tool}: {path}: no column {', '.join(missing)}")
         for row in reader:
             try:
                 runs[(row[env], int(row["seed"]))] = {c: float(row[c]) for c in columns}
             except (TypeError, ValueError):
-                raise SystemExit(f"bound_ratio.py: {path}:{reader.line_num}: not a number in "
+                raise SystemExit(f"{tool}: {path}:{reader.line_num}: not a number in "
                                  f"seed or {', '.join(columns)}")
     return runs
 
