@@ -49,6 +49,29 @@ std::string error_fields(const std::array<double, 7>& e) {
   return text;
 }
 
+// The refinement's options that differ from its defaults, as ", name value" for the table's note.
+std::string refinement_note(const PlaneRefinementOptions& o) {
+  const PlaneRefinementOptions d;
+  std::string note;
+  const auto add = [&note](bool is_default, const std::string& text) {
+    if (!is_default) note += ", " + text;
+  };
+  add(o.patch_flatness == d.patch_flatness,
+      "patches flat within " + format_g(o.patch_flatness) + " m");
+  add(o.first_round_flatness == d.first_round_flatness,
+      "the first round's within " + format_g(o.first_round_flatness) + " m");
+  add(o.patch_size == d.patch_size, "voxels of " + format_g(o.patch_size) + " m");
+  add(o.node_spacing == d.node_spacing, "nodes every " + format_g(o.node_spacing) + " s");
+  add(o.smoothness == d.smoothness, "smoothness " + format_g(o.smoothness));
+  add(o.voxel_grids == d.voxel_grids, std::to_string(o.voxel_grids) + " voxel grids");
+  add(o.first_voxel_grid == d.first_voxel_grid,
+      "first voxel grid " + std::to_string(o.first_voxel_grid));
+  add(o.iterations == d.iterations, std::to_string(o.iterations) + " steps a round");
+  add(o.association_rounds == d.association_rounds,
+      std::to_string(o.association_rounds) + " rounds");
+  return note;
+}
+
 // ",true x,y,z,left x,y,z" per world axis, rms over the correction's nodes: of the true slow
 // rotation residual (deg) and of what `estimate` left of it, then the same for positions (mm,
 // egomotion units; empty where the positions were not corrected).
@@ -553,7 +576,8 @@ int run_study(int argc, char** argv) {
       unless(coarse_stride_factor == 1,
              ", coarse strides x" + std::to_string(coarse_stride_factor)) +
       unless(!refines, ", then refined on planes (--refine " + refine +
-                           std::string(refine_from_truth ? ", from near the truth" : "") + ")");
+                           std::string(refine_from_truth ? ", from near the truth" : "") +
+                           refinement_note(refinement) + ")");
   const CostOptions& resolved = study_options;
   const std::string kernel_note =
       !resolved.plane_kernel
