@@ -197,6 +197,19 @@ TEST(Cli, CalibrateRefinesOnPlanes) {
     EXPECT_EQ(j["restarts"], 2);  // --restarts auto: the search's result is the answer
     EXPECT_EQ(j["xtol"], 0.01);   // --xtol auto likewise
   }
+  // No patch is flat within 1 mm under 50 mm range noise: auto keeps the search's result, and
+  // hints at a fuller search where the search stopped early, whether by auto or by hand.
+  const std::string unrefined =
+      input + " --refine auto --refine-flatness 0.001 --schedule none --max-evals 3";
+  r = run("calibrate" + unrefined + " --restarts 0 --xtol 0.01");
+  ASSERT_EQ(r.code, 0) << r.output;
+  EXPECT_NE(r.output.find("not refined: "), std::string::npos) << r.output;
+  EXPECT_NE(r.output.find("--restarts 2 --xtol 0.01 may take z nearer"), std::string::npos)
+      << r.output;
+  r = run("calibrate" + unrefined + " --restarts 2 --xtol 0.01");
+  ASSERT_EQ(r.code, 0) << r.output;
+  EXPECT_NE(r.output.find("not refined: "), std::string::npos) << r.output;
+  EXPECT_EQ(r.output.find("may take z nearer"), std::string::npos) << r.output;
   r = run("calibrate" + input + " --refine planes");
   ASSERT_EQ(r.code, 0) << r.output;
   EXPECT_NE(r.output.find("refined on"), std::string::npos) << r.output;

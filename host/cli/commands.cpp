@@ -691,7 +691,8 @@ void add_calibrate_command(CLI::App& app) {
                   refined_report->returns, 1e3 * refined_report->range_noise);
     } else if (refinement.contains("skipped")) {
       std::printf("not refined: %s%s\n", refinement["skipped"].get<std::string>().c_str(),
-                  a->restarts == "auto" && a->xtol == "auto"
+                  options.restarts < CalibrateOptions{}.restarts ||
+                          options.xtol > CalibrateOptions{}.xtol
                       ? " (the search stopped early, as for a refinement: --restarts 2 --xtol "
                         "0.01 may take z nearer)"
                       : "");
