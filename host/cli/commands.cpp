@@ -690,12 +690,12 @@ void add_calibrate_command(CLI::App& app) {
                   refined_report->patches, refined_report->returns_on_patches,
                   refined_report->returns, 1e3 * refined_report->range_noise);
     } else if (refinement.contains("skipped")) {
-      std::printf("not refined: %s%s\n", refinement["skipped"].get<std::string>().c_str(),
-                  options.restarts < CalibrateOptions{}.restarts ||
-                          options.xtol > CalibrateOptions{}.xtol
-                      ? " (the search stopped early, as for a refinement: --restarts 2 --xtol "
-                        "0.01 may take z nearer)"
-                      : "");
+      std::printf(
+          "not refined: %s%s\n", refinement["skipped"].get<std::string>().c_str(),
+          options.restarts < CalibrateOptions{}.restarts || options.xtol > CalibrateOptions{}.xtol
+              ? " (the search stopped early, as for a refinement: --restarts 2 --xtol "
+                "0.01 may take z nearer)"
+              : "");
     }
     if (!a->out.empty()) std::printf("wrote %s\n", a->out.c_str());
   });
