@@ -49,6 +49,7 @@ add_library(rqecal
   host/planes.cpp
   host/calibrate.cpp
   host/pose_correction.cpp
+  host/plane_fit.cpp
   host/plane_refinement.cpp
   host/reduced_normal_equations.cpp
   host/voxel_sort.cpp

@@ -61,6 +61,9 @@ std::string refinement_note(const PlaneRefinementOptions& o) {
   add(o.first_round_flatness == d.first_round_flatness,
       "the first round's within " + format_g(o.first_round_flatness) + " m");
   add(o.patch_size == d.patch_size, "voxels of " + format_g(o.patch_size) + " m");
+  add(o.patch_trim == d.patch_trim,
+      o.patch_trim > 0 ? "patches trimmed at " + format_g(o.patch_trim) + " robust stds"
+                       : "patches not trimmed");
   add(o.node_spacing == d.node_spacing, "nodes every " + format_g(o.node_spacing) + " s");
   add(o.smoothness == d.smoothness, "smoothness " + format_g(o.smoothness));
   add(o.voxel_grids == d.voxel_grids, std::to_string(o.voxel_grids) + " voxel grids");
@@ -240,6 +243,9 @@ int run_study(int argc, char** argv) {
   app.add_option("--refine-first-flatness", refinement.first_round_flatness,
                  "Research: the refinement's first association round's patch flatness, m (at "
                  "most --refine-flatness: the same patches in every round)")
+      ->capture_default_str();
+  app.add_option("--refine-trim", refinement.patch_trim,
+                 "Research: the refinement's patch trim, robust stds (0: none)")
       ->capture_default_str();
   app.add_option("--refine-patch", refinement.patch_size,
                  "Research: the refinement's largest patch, m")

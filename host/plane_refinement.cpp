@@ -1,13 +1,13 @@
 #include "rqecal/plane_refinement.hpp"
 
 #include <Eigen/Cholesky>
-#include <Eigen/Eigenvalues>
 #include <algorithm>
 #include <chrono>
 #include <cmath>
 #include <cstdint>
 
 #include "parallel.hpp"
+#include "plane_fit.hpp"
 #include "reduced_normal_equations.hpp"
 #include "rqecal/error.hpp"
 #include "voxel_sort.hpp"
@@ -26,6 +26,9 @@ bool PlaneRefinementOptions::IsValid(std::string* why) const {
   if (patch_min_points < 4) return fail("patch_min_points must be at least 4");
   if (!(patch_flatness > 0)) return fail("patch_flatness must be positive");
   if (!(first_round_flatness > 0)) return fail("first_round_flatness must be positive");
+  if (!(patch_trim >= 0 && patch_trim < 1e6)) {
+    return fail("patch_trim must be 0 (none) or a positive number of robust stds");
+  }
   if (!(association_half_angle > 0)) return fail("association_half_angle must be positive");
   if (voxel_grids < 1) return fail("voxel_grids must be at least 1");
   if (first_voxel_grid < 0) return fail("first_voxel_grid must not be negative");
@@ -43,27 +46,6 @@ constexpr double kGate = 4;
 constexpr double kMaxGated = 0.1;
 constexpr double kMaxChi2 = 1.5;
 
-struct Plane {
-  Eigen::Vector3d centre, normal;
-};
-
-// Centre and unit normal (smallest principal axis) of points, and the principal stds ascending.
-Plane fit_plane(const std::vector<Eigen::Vector3d>& p, const std::vector<std::uint32_t>& index,
-                std::size_t begin, std::size_t end, Eigen::Vector3d* stds = nullptr) {
-  Eigen::Vector3d mean = Eigen::Vector3d::Zero();
-  for (std::size_t k = begin; k < end; ++k) mean += p[index[k]];
-  mean /= static_cast<double>(end - begin);
-  Eigen::Matrix3d cov = Eigen::Matrix3d::Zero();
-  for (std::size_t k = begin; k < end; ++k) {
-    const Eigen::Vector3d d = p[index[k]] - mean;
-    cov += d * d.transpose();
-  }
-  cov /= static_cast<double>(end - begin);
-  const Eigen::SelfAdjointEigenSolver<Eigen::Matrix3d> eig(cov);
-  if (stds) *stds = eig.eigenvalues().cwiseMax(0).cwiseSqrt();
-  return {mean, eig.eigenvectors().col(0)};
-}
-
 // Patch per point (kNoPatch: none): voxels of options.patch_size, each halved until its points
 // are planar and spread in two directions (PlaneRefinementOptions). The voxels are aligned with
 // `frame` (world from voxel frame), so that the same log in another world frame gets the same
@@ -79,6 +61,7 @@ std::vector<std::uint32_t> find_patches(const std::vector<Eigen::Vector3d>& p,
   std::vector<std::array<std::int64_t, 3>> cells;
   std::vector<std::pair<std::uint64_t, std::uint32_t>> keyed;
   std::vector<std::uint32_t> members;
+  std::vector<double> distance;
   *count = 0;
   double size = options.patch_size;
   for (int level = 0; level < options.patch_levels && !groups.empty(); ++level, size /= 2) {
@@ -101,8 +84,12 @@ std::vector<std::uint32_t> find_patches(const std::vector<Eigen::Vector3d>& p,
           fit_plane(p, members, 0, members.size(), &stds);
           if (stds[0] <= options.patch_flatness) {
             if (stds[1] >= options.patch_flatness) {
-              for (const std::uint32_t i : members) patch[i] = *count;
-              ++*count;
+              if (options.patch_trim > 0)
+                trim_off_plane(p, options.patch_trim, &members, &distance);
+              if (members.size() >= options.patch_min_points) {
+                for (const std::uint32_t i : members) patch[i] = *count;
+                ++*count;
+              }
             }
           } else if (level + 1 < options.patch_levels) {
             next.push_back(members);

@@ -13,6 +13,7 @@ add_executable(rqecal_tests
   test_pose_correction.cpp
   test_plane_refinement.cpp
   test_reduced_normal_equations.cpp
+  test_plane_fit.cpp
   test_voxel_sort.cpp)
 target_include_directories(rqecal_tests PRIVATE ${CMAKE_CURRENT_SOURCE_DIR} ${PROJECT_SOURCE_DIR}/host)
 target_link_libraries(rqecal_tests PRIVATE rqecal GTest::gtest GTest::gtest_main

@@ -467,6 +467,12 @@ void add_calibrate_command(CLI::App& app) {
                   "The refinement's largest patch: the voxels' edge before halving, m")
       ->check(CLI::Range(0.05, 20.0))
       ->capture_default_str();
+  cmd->add_option("--refine-trim", a->refinement.patch_trim,
+                  "The refinement's patches leave out returns farther from their plane than "
+                  "this many robust stds (1.4826 x the median distance), twice: another "
+                  "surface's returns in a voxel that passed as flat (0: none)")
+      ->check(CLI::Range(0.0, 100.0))
+      ->capture_default_str();
   cmd->add_option("--refine-first-flatness", a->refinement.first_round_flatness,
                   "The refinement's first association round finds its patches flat within this "
                   "(m; never below --refine-flatness, which the later rounds use). 0.1 pulls in "
@@ -573,6 +579,7 @@ void add_calibrate_command(CLI::App& app) {
       refinement["voxel_grids"] = a->refinement.voxel_grids;
       refinement["patch_size_m"] = a->refinement.patch_size;
       refinement["patch_flatness_m"] = a->refinement.patch_flatness;
+      refinement["patch_trim"] = a->refinement.patch_trim;
       refinement["patches"] = refined.patches;
       refinement["returns"] = refined.returns;
       refinement["returns_on_patches"] = refined.returns_on_patches;

@@ -42,6 +42,11 @@ struct PlaneRefinementOptions {
   // from 1.6 to 0.1 deg off, but cost the paper's study 0.02 deg of pitch (docs/cost.md,
   // "Harder worlds"), so it is not the default.
   double first_round_flatness = 0.04;
+  // A flat voxel's returns farther from its plane than this many robust stds (1.4826 x their
+  // median distance), left out and the plane fitted again, twice (0: none). Another surface's
+  // returns that a voxel still passes as flat with (a corner's floor beside a wall) lie off the
+  // plane on one side in every scan and bias the tilt (docs/cost.md, "Trimming the patches").
+  double patch_trim = 0;
   double association_half_angle = deg2rad(4);
   // Grids of voxels, each placed apart from the others; each return lies on a patch of each,
   // weighed 1 / voxel_grids. first_voxel_grid picks the placements (research).
