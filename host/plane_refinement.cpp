@@ -84,8 +84,9 @@ std::vector<std::uint32_t> find_patches(const std::vector<Eigen::Vector3d>& p,
           fit_plane(p, members, 0, members.size(), &stds);
           if (stds[0] <= options.patch_flatness) {
             if (stds[1] >= options.patch_flatness) {
-              if (options.patch_trim > 0)
+              if (options.patch_trim > 0) {
                 trim_off_plane(p, options.patch_trim, &members, &distance);
+              }
               if (members.size() >= options.patch_min_points) {
                 for (const std::uint32_t i : members) patch[i] = *count;
                 ++*count;

@@ -45,7 +45,9 @@ struct PlaneRefinementOptions {
   // A flat voxel's returns farther from its plane than this many robust stds (1.4826 x their
   // median distance), left out and the plane fitted again, twice (0: none). Another surface's
   // returns that a voxel still passes as flat with (a corner's floor beside a wall) lie off the
-  // plane on one side in every scan and bias the tilt (docs/cost.md, "Trimming the patches").
+  // plane on one side in every scan and bias the tilt: 3 halved a room log's pitch bias, but cost
+  // another simulator's street roll, as flatter patches do, so it is not the default
+  // (docs/cost.md, "Trimming the patches").
   double patch_trim = 0;
   double association_half_angle = deg2rad(4);
   // Grids of voxels, each placed apart from the others; each return lies on a patch of each,
