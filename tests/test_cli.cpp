@@ -335,7 +335,7 @@ TEST(Cli, UnknownOptionsAndNamesAreRejected) {
     r = run(base + "--xtol " + xtol);
     EXPECT_NE(r.code, 0) << xtol;
     EXPECT_LT(r.code, 128) << "crashed: " << r.output;
-    EXPECT_NE(r.output.find("xtol must be positive"), std::string::npos)
+    EXPECT_NE(r.output.find("--xtol: expected auto or a positive fraction"), std::string::npos)
         << xtol << ": " << r.output;
   }
   for (const char* rounds : {"-1", "1.5", "x", "101"}) {

@@ -51,7 +51,8 @@ double search_xtol(const std::string& flag, bool refines) {
   if (flag == "auto") return refines ? kCoarseStageXtol : CalibrateOptions{}.xtol;
   double x = 0;
   if (!parse_finite(flag, &x) || !(x > 0)) {
-    throw Error("xtol must be positive (or auto), got '" + flag + "'");
+    throw Error("--xtol: expected auto or a positive fraction of the initial steps, got '" + flag +
+                "'");
   }
   return x;
 }
