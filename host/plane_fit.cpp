@@ -23,8 +23,8 @@ Plane fit_plane(const std::vector<Eigen::Vector3d>& p, const std::vector<std::ui
 }
 
 void trim_off_plane(const std::vector<Eigen::Vector3d>& p, double trim,
-                    std::vector<std::uint32_t>* members, std::vector<double>* distance) {
-  std::vector<double>& d = *distance;
+                    std::vector<std::uint32_t>* members) {
+  std::vector<double> d;
   for (int pass = 0; pass < 2 && !members->empty(); ++pass) {
     const Plane plane = fit_plane(p, *members, 0, members->size());
     d.clear();

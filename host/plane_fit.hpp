@@ -17,9 +17,8 @@ Plane fit_plane(const std::vector<Eigen::Vector3d>& p, const std::vector<std::ui
                 std::size_t begin, std::size_t end, Eigen::Vector3d* stds = nullptr);
 
 // Leaves out of `members` (indices into p, order kept) those farther from their fitted plane than
-// `trim` robust stds (1.4826 x the median distance), then fits and trims again; `distance` is a
-// buffer.
+// `trim` robust stds (1.4826 x the median distance), then fits and trims again.
 void trim_off_plane(const std::vector<Eigen::Vector3d>& p, double trim,
-                    std::vector<std::uint32_t>* members, std::vector<double>* distance);
+                    std::vector<std::uint32_t>* members);
 
 }  // namespace rqecal

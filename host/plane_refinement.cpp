@@ -61,7 +61,6 @@ std::vector<std::uint32_t> find_patches(const std::vector<Eigen::Vector3d>& p,
   std::vector<std::array<std::int64_t, 3>> cells;
   std::vector<std::pair<std::uint64_t, std::uint32_t>> keyed;
   std::vector<std::uint32_t> members;
-  std::vector<double> distance;
   *count = 0;
   double size = options.patch_size;
   for (int level = 0; level < options.patch_levels && !groups.empty(); ++level, size /= 2) {
@@ -85,7 +84,7 @@ std::vector<std::uint32_t> find_patches(const std::vector<Eigen::Vector3d>& p,
           if (stds[0] <= options.patch_flatness) {
             if (stds[1] >= options.patch_flatness) {
               if (options.patch_trim > 0) {
-                trim_off_plane(p, options.patch_trim, &members, &distance);
+                trim_off_plane(p, options.patch_trim, &members);
               }
               if (members.size() >= options.patch_min_points) {
                 for (const std::uint32_t i : members) patch[i] = *count;

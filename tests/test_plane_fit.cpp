@@ -48,8 +48,7 @@ TEST(PlaneFit, TrimLeavesOutAnotherSurfacesReturns) {
   Eigen::Vector3d stds;
   const Plane before = fit_plane(p, members, 0, members.size(), &stds);
   ASSERT_LT(stds[0], 0.04);
-  std::vector<double> distance;
-  trim_off_plane(p, 3, &members, &distance);
+  trim_off_plane(p, 3, &members);
   std::size_t walls_kept = 0, floors_kept = 0;
   for (const std::uint32_t i : members) (i < wall ? walls_kept : floors_kept) += 1;
   EXPECT_EQ(floors_kept, 0u);
@@ -64,8 +63,7 @@ TEST(PlaneFit, TrimLeavesOutAnotherSurfacesReturns) {
 TEST(PlaneFit, TrimKeepsAPureWallNearlyWhole) {
   const std::vector<Eigen::Vector3d> p = wall_with_floor(5000, 0);
   std::vector<std::uint32_t> members = all_of(p.size());
-  std::vector<double> distance;
-  trim_off_plane(p, 3, &members, &distance);
+  trim_off_plane(p, 3, &members);
   // Two passes at 3 stds of a Gaussian leave out about 2 x 0.27 %.
   EXPECT_GE(members.size(), 4950u);
   EXPECT_LT(members.size(), 5000u);
