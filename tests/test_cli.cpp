@@ -191,6 +191,10 @@ TEST(Cli, CalibrateRefinesOnPlanes) {
   EXPECT_NE(r.code, 0);
   EXPECT_NE(r.output.find("--refine-trim"), std::string::npos) << r.output;
   EXPECT_FALSE(exists(dir + "/calib.json"));
+  r = run("calibrate" + input + " --refine-rounds 0");
+  EXPECT_NE(r.code, 0);
+  EXPECT_NE(r.output.find("--refine-rounds"), std::string::npos) << r.output;
+  EXPECT_FALSE(exists(dir + "/calib.json"));
   r = run("calibrate" + input + " --refine auto --smooth-poses 0 --schedule none --max-evals 3");
   ASSERT_EQ(r.code, 0) << r.output;  // auto: no smoothing, no refinement
   {
@@ -227,6 +231,8 @@ TEST(Cli, CalibrateRefinesOnPlanes) {
   EXPECT_EQ(refinement["patch_size_m"], 1.0);
   EXPECT_EQ(refinement["patch_flatness_m"], 0.04);
   EXPECT_EQ(refinement["patch_trim"], 0.0);
+  EXPECT_EQ(refinement["first_round_flatness_m"], 0.04);
+  EXPECT_EQ(refinement["association_rounds"], 2);
   EXPECT_GT(refinement["patches"].get<int>(), 100);
   EXPECT_GT(refinement["returns_on_patches"].get<double>(),
             0.5 * refinement["returns"].get<double>());

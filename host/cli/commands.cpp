@@ -481,6 +481,11 @@ void add_calibrate_command(CLI::App& app) {
                   "elsewhere (docs/cost.md, \"Harder worlds\")")
       ->check(CLI::Range(0.001, 1.0))
       ->capture_default_str();
+  cmd->add_option("--refine-rounds", a->refinement.association_rounds,
+                  "The refinement's association rounds: its patches are found again on the "
+                  "refined cloud in each round after the first (3 Gauss-Newton steps each)")
+      ->check(CLI::Range(1, 20))
+      ->capture_default_str();
   cmd->add_flag("--quiet", a->quiet, "No progress on stderr");
   cmd->callback([=] {
     if (a->refine == "planes" && !(flags->smooth_poses > 0)) {
@@ -580,6 +585,9 @@ void add_calibrate_command(CLI::App& app) {
       refinement["patch_size_m"] = a->refinement.patch_size;
       refinement["patch_flatness_m"] = a->refinement.patch_flatness;
       refinement["patch_trim"] = a->refinement.patch_trim;
+      refinement["first_round_flatness_m"] =
+          std::max(a->refinement.patch_flatness, a->refinement.first_round_flatness);
+      refinement["association_rounds"] = a->refinement.association_rounds;
       refinement["patches"] = refined.patches;
       refinement["returns"] = refined.returns;
       refinement["returns_on_patches"] = refined.returns_on_patches;
