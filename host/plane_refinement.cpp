@@ -533,9 +533,7 @@ PlaneRefinementReport refine_on_planes(const LidarLog& returns, const Trajectory
     // the answer depends less on where the voxels fall, though it is no more accurate on
     // average (docs/cost.md, "Where the voxels fall").
     PlaneRefinementOptions round_options = options;
-    if (round == 0 && options.association_rounds > 1) {
-      round_options.patch_flatness = std::max(options.patch_flatness, options.first_round_flatness);
-    }
+    round_options.patch_flatness = options.flatness_in_round(round);
     std::uint32_t n_patches = 0;
     order.clear();
     entry_patch.clear();

@@ -183,5 +183,18 @@ TEST(PlaneRefinement, RecoversFromAFarTiltWithEitherFirstPatches) {
   EXPECT_NE(why.find("first_round_flatness"), std::string::npos);
 }
 
+TEST(PlaneRefinement, TheFirstRoundIsLooserOnlyWhereMoreRoundsFollow) {
+  PlaneRefinementOptions options;
+  EXPECT_EQ(options.flatness_in_round(0), options.patch_flatness);
+  options.first_round_flatness = 0.1;
+  EXPECT_EQ(options.flatness_in_round(0), 0.1);
+  EXPECT_EQ(options.flatness_in_round(1), options.patch_flatness);
+  options.association_rounds = 1;  // the only round is the last: its patches are the answer's
+  EXPECT_EQ(options.flatness_in_round(0), options.patch_flatness);
+  options.association_rounds = 2;
+  options.first_round_flatness = 0.01;  // never flatter than the later rounds
+  EXPECT_EQ(options.flatness_in_round(0), options.patch_flatness);
+}
+
 }  // namespace
 }  // namespace rqecal

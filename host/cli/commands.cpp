@@ -585,8 +585,7 @@ void add_calibrate_command(CLI::App& app) {
       refinement["patch_size_m"] = a->refinement.patch_size;
       refinement["patch_flatness_m"] = a->refinement.patch_flatness;
       refinement["patch_trim"] = a->refinement.patch_trim;
-      refinement["first_round_flatness_m"] =
-          std::max(a->refinement.patch_flatness, a->refinement.first_round_flatness);
+      refinement["first_round_flatness_m"] = a->refinement.flatness_in_round(0);
       refinement["association_rounds"] = a->refinement.association_rounds;
       refinement["patches"] = refined.patches;
       refinement["returns"] = refined.returns;

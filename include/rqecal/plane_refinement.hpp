@@ -61,6 +61,12 @@ struct PlaneRefinementOptions {
   // Beyond this many nodes the spacing widens (500 s and longer at 0.05 s): each patch keeps a
   // row of its Schur term per node it spans, 3 x 6 x 8 bytes.
   std::size_t max_nodes = 10000;
+  // The patches' flatness in association round `round` (0: the first).
+  double flatness_in_round(int round) const {
+    return round == 0 && association_rounds > 1 && first_round_flatness > patch_flatness
+               ? first_round_flatness
+               : patch_flatness;
+  }
   bool IsValid(std::string* why) const;
 };
 
