@@ -29,4 +29,11 @@ if(RQECAL_BUILD_TESTS)
                    --out ${CMAKE_CURRENT_BINARY_DIR}/paper_study_refused)
   set_tests_properties(paper_study_refuses_motion_beyond_the_room PROPERTIES
                        PASS_REGULAR_EXPRESSION "^paper_study: invalid simulation options: motion_translation")
+  # Refinement options it would refuse in every run are refused before the first (not a study of
+  # unrefined runs).
+  add_test(NAME paper_study_refuses_refinement_options
+           COMMAND paper_study --envs room --seeds 1 --duration 1 --refine-rounds 0
+                   --out ${CMAKE_CURRENT_BINARY_DIR}/paper_study_refused)
+  set_tests_properties(paper_study_refuses_refinement_options PROPERTIES
+                       PASS_REGULAR_EXPRESSION "^paper_study: the refinement's options: .*association_rounds")
 endif()

@@ -298,6 +298,10 @@ int run_study(int argc, char** argv) {
   CLI11_PARSE(app, argc, argv);
   const CostOptions study_options = model.cost_options();  // checked before the first run
   const bool refines = refines_on_planes(refine, smooth);
+  if (std::string why; refines && !refinement.IsValid(&why)) {  // not a study of skipped runs
+    std::fprintf(stderr, "paper_study: the refinement's options: %s\n", why.c_str());
+    return 2;
+  }
   const int search_restarts_used = rqecal::cli::search_restarts(restarts, refines);
   const double search_xtol_used = rqecal::cli::search_xtol(xtol, refines);
   OpenClOptions grid;
