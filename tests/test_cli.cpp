@@ -10,6 +10,7 @@
 #include <memory>
 #include <nlohmann/json.hpp>
 #include <string>
+#include <utility>
 
 #include "rqecal/io.hpp"
 #include "rqecal/trajectory.hpp"
@@ -175,26 +176,19 @@ TEST(Cli, CalibrateRefinesOnPlanes) {
                             " --init 0.15,-0.1,0.25,-3,2,10,1.1 --quiet --out " + dir +
                             "/calib.json";
   std::remove((dir + "/calib.json").c_str());  // from an earlier run
-  r = run("calibrate" + input + " --refine planes --smooth-poses 0");
-  EXPECT_NE(r.code, 0);
-  EXPECT_NE(r.output.find("--refine planes needs --smooth-poses"), std::string::npos) << r.output;
-  EXPECT_FALSE(exists(dir + "/calib.json"));
-  r = run("calibrate" + input + " --refine-grids 0");
-  EXPECT_NE(r.code, 0);
-  EXPECT_NE(r.output.find("--refine-grids"), std::string::npos) << r.output;
-  EXPECT_FALSE(exists(dir + "/calib.json"));
-  r = run("calibrate" + input + " --refine-flatness 0");
-  EXPECT_NE(r.code, 0);
-  EXPECT_NE(r.output.find("--refine-flatness"), std::string::npos) << r.output;
-  EXPECT_FALSE(exists(dir + "/calib.json"));
-  r = run("calibrate" + input + " --refine-trim -1");
-  EXPECT_NE(r.code, 0);
-  EXPECT_NE(r.output.find("--refine-trim"), std::string::npos) << r.output;
-  EXPECT_FALSE(exists(dir + "/calib.json"));
-  r = run("calibrate" + input + " --refine-rounds 0");
-  EXPECT_NE(r.code, 0);
-  EXPECT_NE(r.output.find("--refine-rounds"), std::string::npos) << r.output;
-  EXPECT_FALSE(exists(dir + "/calib.json"));
+  // Refused flags: the error names what is wrong, and nothing is written.
+  const std::pair<const char*, const char*> refused[] = {
+      {" --refine planes --smooth-poses 0", "--refine planes needs --smooth-poses"},
+      {" --refine-grids 0", "--refine-grids"},
+      {" --refine-flatness 0", "--refine-flatness"},
+      {" --refine-trim -1", "--refine-trim"},
+      {" --refine-rounds 0", "--refine-rounds"}};
+  for (const auto& [flags, message] : refused) {
+    r = run("calibrate" + input + flags);
+    EXPECT_NE(r.code, 0) << flags;
+    EXPECT_NE(r.output.find(message), std::string::npos) << r.output;
+    EXPECT_FALSE(exists(dir + "/calib.json")) << flags;
+  }
   r = run("calibrate" + input + " --refine auto --smooth-poses 0 --schedule none --max-evals 3");
   ASSERT_EQ(r.code, 0) << r.output;  // auto: no smoothing, no refinement
   {
