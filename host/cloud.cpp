@@ -19,8 +19,15 @@ void WorldCloud::check_consistent() const {
 
 void SkinAnchor::set(const WorldCloud& cloud, double skin) {
   skin_ = skin > 0 ? skin : 0;
-  at_ = skin_ > 0 ? cloud.p_G : std::vector<Eigen::Vector3d>{};
-  scans_ = skin_ > 0 ? cloud.scan : std::vector<std::uint32_t>{};
+  // assign() keeps the buffers: a fresh copy at every build paid for its pages (the sparse
+  // 1 M-point grid build 51.6 -> 48.1 ms, bench/RESULTS.md).
+  if (skin_ > 0) {
+    at_.assign(cloud.p_G.begin(), cloud.p_G.end());
+    scans_.assign(cloud.scan.begin(), cloud.scan.end());
+  } else {
+    at_.clear();
+    scans_.clear();
+  }
 }
 
 bool SkinAnchor::holds(const WorldCloud& cloud, double skin) const {
