@@ -177,10 +177,9 @@ void CostModelFlags::add(CLI::App* cmd) {
          "to 1 km; the sums still exact integers; the cost within 1e-7 relative of "
          "double's, 1.15-1.6x faster; bench/RESULTS.md)" +
              std::string(auto_precision ? "; auto: float where the search's cloud spans at most "
-                                          "1 km, else double (over the paper study float moved "
-                                          "no mean error beyond its spread, but it sent one "
-                                          "search of nine on another simulator to another "
-                                          "basin, 1.2 deg off)"
+                                          "1 km, else double (1.4x faster over the paper study; "
+                                          "no mean error moved beyond its spread but the "
+                                          "scale's, larger in 47 of 77 paired runs)"
                                         : ""))
       ->check(CLI::IsMember(auto_precision ? std::vector<std::string>{"auto", "double", "float"}
                                            : std::vector<std::string>{"double", "float"}))
