@@ -505,7 +505,8 @@ TEST(Cli, AutoNormalRadiusFollowsTheWhiteRotationNoise) {
 // frame) and on another clock (Unix time) is the same log up to rounding, so `rqecal calibrate`
 // must end at the same calibration. Before the partner floor it did not: z 26 mm apart, the
 // search stopping in steps of the per-point mean that the rounding chose (docs/cost.md, "The
-// point-mean's steps").
+// point-mean's steps"). It runs the default precision, float here: the grid's coordinates are
+// relative to its corner, so the frame's 5.4e6 m cost it nothing.
 TEST(Cli, CalibrateIgnoresTheWorldFrameAndTheClock) {
   const std::string ex = std::string(RQECAL_EXAMPLES) + "/room";
   const double t0 = 1.7e9;
@@ -560,8 +561,8 @@ TEST(Cli, CalibrateIgnoresTheWorldFrameAndTheClock) {
     const nlohmann::json a = calibrate(as_bundled, kernel.flags);
     EXPECT_EQ(a["kernel"], kernel.name);
     EXPECT_EQ(a["coarse_kernel"], "isotropic");
-    EXPECT_EQ(a["precision_requested"], "double");
-    EXPECT_EQ(a["precision"], "double");
+    EXPECT_EQ(a["precision_requested"], "auto");  // the default: float, as the room fits
+    EXPECT_EQ(a["precision"], "float");
     const nlohmann::json ca = a["calibration"], cb = calibrate(moved, kernel.flags)["calibration"];
     for (const char* k : {"x", "y", "z"}) {
       EXPECT_NEAR(ca[k].get<double>(), cb[k].get<double>(), kernel.mm * 1e-3) << k;

@@ -176,11 +176,11 @@ void CostModelFlags::add(CLI::App* cmd) {
          "to the grid's corner, rounded to the cloud's extent x 2^-24, so clouds up "
          "to 1 km; the sums still exact integers; the cost within 1e-7 relative of "
          "double's, 1.15-1.6x faster; bench/RESULTS.md)" +
-             std::string(auto_precision ? "; auto: float where the search's cloud spans at most "
-                                          "1 km, else double (1.4x faster over the paper study; "
-                                          "no mean error moved beyond its spread but the "
-                                          "scale's, larger in 47 of 77 paired runs)"
-                                        : ""))
+             std::string(auto_precision
+                             ? "; auto: float where the search's cloud spans at most 1 km, else "
+                               "double (1.4x faster over the paper study, and no error moved "
+                               "more than a 1 mm shift of the world frame moves double's)"
+                             : ""))
       ->check(CLI::IsMember(auto_precision ? std::vector<std::string>{"auto", "double", "float"}
                                            : std::vector<std::string>{"double", "float"}))
       ->capture_default_str();

@@ -52,15 +52,17 @@ std::optional<PlaneRefinementReport> refine_or_keep(
     const std::function<void(const Error&)>& skipped);
 
 struct CostModelFlags {
-  std::string cost, cutoff = "auto", kernel = "auto", precision = "double",
-                    plane_normal_radius = "auto";
+  // precision: auto where offered (a search), else double.
+  std::string cost, cutoff = "auto", kernel = "auto", precision, plane_normal_radius = "auto";
   CostOptions options;  // the fields the flags set directly; the rest come in cost_options()
   double pose_sigma_rot_deg = 0;
   double plane_max_tilt_deg = 90;
   bool auto_precision = false;  // --precision auto is offered (a search: calibrate, paper_study)
 
   CostModelFlags(std::string default_cost, bool allow_auto_precision)
-      : cost(std::move(default_cost)), auto_precision(allow_auto_precision) {}
+      : cost(std::move(default_cost)),
+        precision(allow_auto_precision ? "auto" : "double"),
+        auto_precision(allow_auto_precision) {}
 
   void add(CLI::App* cmd);
 
