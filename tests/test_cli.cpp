@@ -548,7 +548,7 @@ TEST(Cli, CalibrateIgnoresTheWorldFrameAndTheClock) {
   // {kernel flags, mm, degrees, scale}. The isotropic kernel: the same answer to rounding (before
   // the partner floor z was 26 mm and pitch 0.055 deg apart). The plane kernel's normals are
   // found where the final stage starts, which moves with the rounding too, so its answer does,
-  // by far less than its error: 0.87 mm and 0.033 deg apart here (docs/cost.md, "The plane
+  // by far less than its error: 0.87 mm and 0.033 deg apart in double (docs/cost.md, "The plane
   // kernel"). The plane refinement after them (the default) keeps either's agreement: its voxels
   // follow the first scan's pose and its positions are taken from their mean.
   const struct {
