@@ -62,6 +62,21 @@ std::vector<std::uint32_t> find_patches(const std::vector<Eigen::Vector3d>& p,
   std::vector<std::pair<std::uint64_t, std::uint32_t>> keyed;
   std::vector<std::uint32_t> members;
   *count = 0;
+  // A voxel's returns: a patch where they are flat and spread in two directions (trimmed, if
+  // enough remain), halved at the next level where they are not flat, else left out.
+  const auto take_voxel = [&](int level) {
+    Eigen::Vector3d stds;
+    fit_plane(p, members, 0, members.size(), &stds);
+    if (stds[0] > options.patch_flatness) {
+      if (level + 1 < options.patch_levels) next.push_back(members);
+      return;
+    }
+    if (stds[1] < options.patch_flatness) return;  // a line, not a plane
+    if (options.patch_trim > 0) trim_off_plane(p, options.patch_trim, &members);
+    if (members.size() < options.patch_min_points) return;
+    for (const std::uint32_t i : members) patch[i] = *count;
+    ++*count;
+  };
   double size = options.patch_size;
   for (int level = 0; level < options.patch_levels && !groups.empty(); ++level, size /= 2) {
     next.clear();
@@ -79,21 +94,7 @@ std::vector<std::uint32_t> find_patches(const std::vector<Eigen::Vector3d>& p,
         if (b - a >= options.patch_min_points) {
           members.clear();
           for (std::size_t k = a; k < b; ++k) members.push_back(keyed[k].second);
-          Eigen::Vector3d stds;
-          fit_plane(p, members, 0, members.size(), &stds);
-          if (stds[0] <= options.patch_flatness) {
-            if (stds[1] >= options.patch_flatness) {
-              if (options.patch_trim > 0) {
-                trim_off_plane(p, options.patch_trim, &members);
-              }
-              if (members.size() >= options.patch_min_points) {
-                for (const std::uint32_t i : members) patch[i] = *count;
-                ++*count;
-              }
-            }
-          } else if (level + 1 < options.patch_levels) {
-            next.push_back(members);
-          }
+          take_voxel(level);
         }
         a = b;
       }
