@@ -178,8 +178,9 @@ void CostModelFlags::add(CLI::App* cmd) {
          "double's, 1.15-1.6x faster; bench/RESULTS.md)" +
              std::string(auto_precision
                              ? "; auto: float where the search's cloud spans at most 1 km, else "
-                               "double (1.4x faster over the paper study, and no error moved "
-                               "more than a 1 mm shift of the world frame moves double's)"
+                               "double (1.4x faster over the paper study; it moves the mean "
+                               "errors about as much as a 1 mm shift of the world frame moves "
+                               "double's)"
                              : ""))
       ->check(CLI::IsMember(auto_precision ? std::vector<std::string>{"auto", "double", "float"}
                                            : std::vector<std::string>{"double", "float"}))
