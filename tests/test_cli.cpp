@@ -550,19 +550,22 @@ TEST(Cli, CalibrateIgnoresTheWorldFrameAndTheClock) {
   // found where the final stage starts, which moves with the rounding too, so its answer does,
   // by far less than its error: 0.87 mm and 0.033 deg apart in double (docs/cost.md, "The plane
   // kernel"). The plane refinement after them (the default) keeps either's agreement: its voxels
-  // follow the first scan's pose and its positions are taken from their mean.
+  // follow the first scan's pose and its positions are taken from their mean. The default
+  // precision is float (auto, as the room fits in 1 km); double is run once too, with the plane
+  // kernel, so that both arithmetics are held to the frame.
   const struct {
-    const char *flags, *name;
+    const char *flags, *name, *precision_requested, *precision;
     double mm, deg, scale;
-  } kernels[] = {{" --kernel isotropic", "isotropic", 0.5, 0.01, 1e-4},
-                 {"", "plane", 2, 0.06, 2e-4}};
+  } kernels[] = {{" --kernel isotropic", "isotropic", "auto", "float", 0.5, 0.01, 1e-4},
+                 {"", "plane", "auto", "float", 2, 0.06, 2e-4},
+                 {" --precision double", "plane", "double", "double", 2, 0.06, 2e-4}};
   for (const auto& kernel : kernels) {
     SCOPED_TRACE(kernel.flags);
     const nlohmann::json a = calibrate(as_bundled, kernel.flags);
     EXPECT_EQ(a["kernel"], kernel.name);
     EXPECT_EQ(a["coarse_kernel"], "isotropic");
-    EXPECT_EQ(a["precision_requested"], "auto");  // the default: float, as the room fits
-    EXPECT_EQ(a["precision"], "float");
+    EXPECT_EQ(a["precision_requested"], kernel.precision_requested);
+    EXPECT_EQ(a["precision"], kernel.precision);
     const nlohmann::json ca = a["calibration"], cb = calibrate(moved, kernel.flags)["calibration"];
     for (const char* k : {"x", "y", "z"}) {
       EXPECT_NEAR(ca[k].get<double>(), cb[k].get<double>(), kernel.mm * 1e-3) << k;
