@@ -585,9 +585,10 @@ int run_study(int argc, char** argv) {
   const std::string stride_note =
       unless(coarse_stride_factor == 1,
              ", coarse strides x" + std::to_string(coarse_stride_factor)) +
-      unless(!refines, ", then refined on planes (--refine " + refine +
-                           std::string(refine_from_truth ? ", from near the truth" : "") +
-                           refinement_note(refinement) + ")");
+      (refines ? ", then refined on planes (--refine " + refine +
+                     std::string(refine_from_truth ? ", from near the truth" : "") +
+                     refinement_note(refinement) + ")"
+               : ", not refined (--refine " + refine + ")");
   const CostOptions& resolved = study_options;
   const std::string kernel_note =
       !resolved.plane_kernel
