@@ -4,6 +4,9 @@
 # lowest, refined by a parabola through the lowest sample and its two neighbours.
 # Usage: bench/sweep_minima.sh OUT_DIR [seed=1] [duration_s=20] [thin=4] [rqecal sweep flags...]
 #   writes OUT_DIR/<env>.png and OUT_DIR/<env>.csv, prints a Markdown table (needs python3).
+#   SIMULATE_FLAGS: extra `rqecal simulate` flags, e.g. noise-free logs:
+#     SIMULATE_FLAGS="--range-noise 0 --pose-noise-pos 0 --pose-noise-rot-deg 0" \
+#       bench/sweep_minima.sh OUT 1 20 4 --smooth-poses 0 --smooth-ranges-deg 0
 set -euo pipefail
 cd "$(dirname "$0")/.."
 out=${1:?usage: bench/sweep_minima.sh OUT_DIR [seed] [duration_s] [thin] [rqecal sweep flags...]}
@@ -17,8 +20,9 @@ trap 'rm -rf "$dir"' EXIT
 echo "| env | x mm | y mm | z mm | roll ° | pitch ° | yaw ° | scale ×1e-3 |"
 echo "|---|---|---|---|---|---|---|---|"
 for env in room parking plane_city forest triangles; do
+  # shellcheck disable=SC2086  # SIMULATE_FLAGS is a list of words
   build/rqecal simulate --env "$env" --seed "$seed" --duration "$duration" --out "$dir/$env" \
-    >/dev/null
+    ${SIMULATE_FLAGS:-} >/dev/null
   truth=$(python3 -c '
 import json, sys
 c = json.load(open(sys.argv[1]))["calibration"]
