@@ -23,15 +23,18 @@ trap 'rm -rf "$dir"' EXIT
 build/rqecal simulate --env room --seed 1 --duration "$duration" --beam-deg "$beam" --out "$dir" >/dev/null
 args=(--poses "$dir/poses.txt" --scans "$dir/scans.txt" --calib 0.1,-0.05,0.2,2,-3,5,1
       --radius 0.15 --sigma 0.05)
-seconds() { "$PYTHON" -c 'import json,sys; d=json.load(sys.stdin); print(d["seconds"], d["points"], d["pairs"], repr(d["cost"]))'; }
-read -r np_s points pairs np_cost < <("$PYTHON" bench/numpy_cost.py "${args[@]}" | seconds)
-read -r grid_s _ grid_pairs grid_cost < <(build/rqecal cost "${args[@]}" --backend opencl --json | seconds)
-read -r list_s _ _ list_cost < <(build/rqecal cost "${args[@]}" --backend opencl --neighbours flann --json | seconds)
-read -r cpu_s _ _ cpu_cost < <(build/rqecal cost "${args[@]}" --backend cpu --json | seconds)
+# numpy's seconds are one evaluation's (projection, tree, sum); rqecal's first evaluation is the
+# cold one to set beside it (the device's buffers and first launch), its second the warm one.
+seconds() { "$PYTHON" -c 'import json,sys; d=json.load(sys.stdin); print(d.get("first_seconds", d["seconds"]), d["seconds"], d["points"], d["pairs"], repr(d["cost"]))'; }
+read -r np_s _ points pairs np_cost < <("$PYTHON" bench/numpy_cost.py "${args[@]}" | seconds)
+read -r grid_s grid_w grid_pairs grid_cost < <(build/rqecal cost "${args[@]}" --backend opencl --repeat 2 --json | seconds | cut -d' ' -f1,2,4,5)
+read -r list_s list_w _ list_cost < <(build/rqecal cost "${args[@]}" --backend opencl --neighbours flann --repeat 2 --json | seconds | cut -d' ' -f1,2,4,5)
+read -r cpu_s cpu_w _ cpu_cost < <(build/rqecal cost "${args[@]}" --backend cpu --repeat 2 --json | seconds | cut -d' ' -f1,2,4,5)
 echo "log: room ${duration} s, ${beam} deg beams: ${points} points, ${pairs} pairs (rqecal: ${grid_pairs})"
-printf '%-34s %9s %9s  %s\n' "implementation" "seconds" "speed-up" "cost"
-for row in "numpy/scipy (cKDTree)|$np_s|$np_cost" "rqecal opencl, device grid|$grid_s|$grid_cost" \
-           "rqecal opencl, FLANN pair list|$list_s|$list_cost" "rqecal cpu reference (FLANN)|$cpu_s|$cpu_cost"; do
-  IFS='|' read -r name s c <<<"$row"
-  printf '%-34s %9.3f %8.1fx  %s\n' "$name" "$s" "$("$PYTHON" -c "print($np_s/$s)")" "$c"
+printf '%-34s %9s %9s %9s %9s  %s\n' "implementation" "cold s" "speed-up" "second s" "speed-up" "cost"
+for row in "numpy/scipy (cKDTree)|$np_s|$np_s|$np_cost" "rqecal opencl, device grid|$grid_s|$grid_w|$grid_cost" \
+           "rqecal opencl, FLANN pair list|$list_s|$list_w|$list_cost" "rqecal cpu reference (FLANN)|$cpu_s|$cpu_w|$cpu_cost"; do
+  IFS='|' read -r name s w c <<<"$row"
+  printf '%-34s %9.3f %8.1fx %9.3f %8.1fx  %s\n' "$name" "$s" "$("$PYTHON" -c "print($np_s/$s)")" \
+    "$w" "$("$PYTHON" -c "print($np_s/$w)")" "$c"
 done

@@ -72,9 +72,28 @@ TEST(Cli, CostPrintsJsonWithTheDocumentedFields) {
                        " --calib 0,0,0,0,0,0,1 --radius 0.3 --backend cpu --json");
   ASSERT_EQ(r.code, 0) << r.output;
   for (const char* key : {"\"points\"", "\"pairs\"", "\"sum\"", "\"cost\"", "\"entropy\"",
-                          "\"seconds\"", "\"backend\"", "\"device\""}) {
+                          "\"seconds\"", "\"first_seconds\"", "\"evaluations\"",
+                          "\"backend\"", "\"device\""}) {
     EXPECT_NE(r.output.find(key), std::string::npos) << key;
   }
+}
+
+TEST(Cli, CostEvaluatesOnceUnlessRepeated) {
+  const std::string poses = temp("p_repeat.txt", kPoses), scans = temp("s_repeat.txt", kScans);
+  const std::string base =
+      "cost --poses " + poses + " --scans " + scans + " --calib 0,0,0,0,0,0,1 --radius 0.3 --json";
+  const CliRun once = run(base), thrice = run(base + " --repeat 3");
+  ASSERT_EQ(once.code, 0) << once.output;
+  ASSERT_EQ(thrice.code, 0) << thrice.output;
+  const nlohmann::json a = nlohmann::json::parse(once.output),
+                       b = nlohmann::json::parse(thrice.output);
+  EXPECT_EQ(a["evaluations"], 1);
+  EXPECT_EQ(a["first_seconds"], a["seconds"]);  // one evaluation: the cold one is reported
+  EXPECT_EQ(b["evaluations"], 3);
+  EXPECT_EQ(a["cost"].get<double>(), b["cost"].get<double>());  // the same bits every time
+  const CliRun none = run(base + " --repeat 0");
+  EXPECT_NE(none.code, 0);
+  EXPECT_NE(none.output.find("--repeat"), std::string::npos) << none.output;
 }
 
 TEST(Cli, ThinKeepsEveryKthReturn) {

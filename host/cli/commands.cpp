@@ -303,6 +303,7 @@ void add_cost_command(CLI::App& app) {
   auto calib = std::make_shared<std::string>();
   auto time_offset = std::make_shared<double>(0);
   auto as_json = std::make_shared<bool>(false);
+  auto repeat = std::make_shared<int>(1);
   flags->add(cmd);
   cmd->add_option("--calib", *calib, "Calibration x,y,z,roll,pitch,yaw,scale (m, deg, m/unit)")
       ->required();
@@ -310,6 +311,12 @@ void add_cost_command(CLI::App& app) {
                   "Time offset, s: a scan stamped t uses the pose at t + offset")
       ->capture_default_str();
   cmd->add_flag("--json", *as_json, "Print one JSON object");
+  cmd->add_option("--repeat", *repeat,
+                  "Evaluate this many times and report the last one's time beside the first's "
+                  "(the first is cold: the device's buffers and first kernel launch); for "
+                  "benchmarks, the cost is the same every time")
+      ->check(CLI::Range(1, 1000))
+      ->capture_default_str();
   cmd->callback([=] {
     Calibration c = parse_calibration("--calib", *calib, false);
     c.time_offset = *time_offset;
@@ -319,9 +326,9 @@ void add_cost_command(CLI::App& app) {
     const LidarLog log = flags->load_lidar(trajectory, options, c);
     CostFunction cost(log, trajectory, options, flags->make());
     cost.resolve_radius(c);
-    // One evaluation warms up the device (buffers, first launch); the reported one is the second.
-    cost.evaluate(c);
-    const CostEvaluation e = cost.evaluate(c);
+    const CostEvaluation first = cost.evaluate(c);
+    CostEvaluation e = first;
+    for (int i = 1; i < *repeat; ++i) e = cost.evaluate(c);
     if (*as_json) {
       print_json({{"points", e.points},
                   {"pairs", e.pairs},
@@ -329,6 +336,8 @@ void add_cost_command(CLI::App& app) {
                   {"cost", e.cost},
                   {"entropy", e.entropy},
                   {"seconds", e.seconds},
+                  {"first_seconds", first.seconds},
+                  {"evaluations", *repeat},
                   {"radius", e.radius},
                   {"sigma", options.sigma},
                   {"cost_kind", cost_kind_name(options.kind)},
@@ -339,12 +348,18 @@ void add_cost_command(CLI::App& app) {
                   {"device", cost.backend().device()},
                   {"precision", flags->precision}});
     } else {
+      char repeated[96] = "";
+      if (*repeat > 1) {
+        std::snprintf(repeated, sizeof repeated, ", evaluation %d; the first took %.4f s",
+                      *repeat, first.seconds);
+      }
       std::printf(
           "points %zu, pairs %llu within r = %.6g m, scans %zu used, %zu dropped\n"
-          "sum %.17g\ncost %.17g\nentropy %.12g nats\n%.4f s on %s (%s)\n",
+          "sum %.17g\ncost %.17g\nentropy %.12g nats\n%.4f s on %s (%s)%s\n",
           e.points, static_cast<unsigned long long>(e.pairs), e.radius, e.scans_used,
           e.scans_dropped, e.sum, e.cost, e.entropy, e.seconds, cost.backend().name().c_str(),
-          cost.backend().device().c_str());
+          cost.backend().device().c_str(),
+          repeated);
     }
   });
 }
