@@ -19,6 +19,7 @@
 
 using namespace rqecal;
 using rqecal::cli::association_from;
+using rqecal::cli::at_least;
 using rqecal::cli::format_g;
 using rqecal::cli::refine_or_keep;
 using rqecal::cli::refines_on_planes;
@@ -164,7 +165,7 @@ int run_study(int argc, char** argv) {
       ->capture_default_str();
   app.add_option("--thin", thin,
                  "Keep every k-th return of each scan after range smoothing (rqecal --thin)")
-      ->check(CLI::PositiveNumber)
+      ->check(at_least(1, "a whole number"))
       ->capture_default_str();
   app.add_option("--range-noise", range_noise, "Simulated lidar range noise, m")
       ->capture_default_str();
@@ -195,7 +196,7 @@ int run_study(int argc, char** argv) {
   app.add_option("--coarse-stride-factor", coarse_stride_factor,
                  "Multiply the coarse stages' return strides by this (1: as rqecal calibrate)")
       ->capture_default_str()
-      ->check(CLI::PositiveNumber);
+      ->check(at_least(1, "a whole number"));
   app.add_option("--rounds-csv", rounds_csv,
                  "Also write each search round's end here: evaluations and the best result so "
                  "far in that stage, so that fewer restarts can be judged from one run");
@@ -264,11 +265,11 @@ int run_study(int argc, char** argv) {
                "the search's result");
   app.add_option("--refine-grids", refinement.voxel_grids,
                  "Research: the refinement's voxel grids, each return on a patch of each")
-      ->check(CLI::PositiveNumber)
+      ->check(at_least(1, "a whole number"))
       ->capture_default_str();
   app.add_option("--refine-first-grid", refinement.first_voxel_grid,
                  "Research: the refinement's first voxel grid placement")
-      ->check(CLI::NonNegativeNumber)
+      ->check(at_least(0, "a whole number"))
       ->capture_default_str();
   app.add_option("--refine-smoothness", refinement.smoothness,
                  "Research: the refinement's smoothness weight, in raw poses")

@@ -42,7 +42,7 @@ std::string read_file(const std::string& path, const char* what) {
     throw Error(path + ": is a directory, not a " + what + " file");
   }
   std::ifstream in(path, std::ios::binary);
-  if (!in) throw Error(path + ": cannot open " + what + " file");
+  if (!in) throw Error(path + ": cannot open " + what + " file (" + std::strerror(errno) + ")");
   std::string text;
   constexpr std::size_t kBlock = 1 << 20;
   std::vector<char> block(kBlock);
@@ -245,6 +245,13 @@ LidarLog load_scans(const std::string& path) {
   LidarLog log;
   LaserScan scan;
   std::size_t scans = 0;
+  // The last two scans' beams, angles and lines: a last scan with fewer beams at the same
+  // angles than the one before is a file cut off in its last line.
+  struct Shape {
+    std::size_t beams = 0;
+    double angle_min = 0, angle_increment = 0;
+    int line = 0;
+  } last, before_last;
   while (reader.next(&fields)) {
     if (fields.size() < 6) {
       reader.fail(
@@ -273,6 +280,7 @@ LidarLog load_scans(const std::string& path) {
     scan.range_min = reader.finite_number(fields, 3, kScanFields[3]);
     scan.range_max = reader.number(fields, 4, kScanFields[4]);
     if (scan.range_min < 0) reader.fail("field 4 (range_min) is negative");
+    if (std::isnan(scan.range_max)) reader.fail("field 5 (range_max) is not a number: nan");
     if (!(scan.range_max > scan.range_min)) {
       reader.fail("field 5 (range_max) is not above range_min");
     }
@@ -287,7 +295,10 @@ LidarLog load_scans(const std::string& path) {
     }
     log.add(scan);
     ++scans;
+    before_last = last;
+    last = {beams, scan.angle_min, scan.angle_increment, reader.line()};
   }
+
   if (scans == 0)
     throw Error(path + (reader.empty() ? ": empty scans file"
                                        : ": no scans in file" + reader.line_end_hint()));
@@ -295,6 +306,13 @@ LidarLog load_scans(const std::string& path) {
     throw Error(path +
                 ": no valid range in any scan (every range is nan, inf, 0 or outside "
                 "[range_min, range_max])");
+  }
+  if (scans >= 2 && last.beams < before_last.beams && last.angle_min == before_last.angle_min &&
+      last.angle_increment == before_last.angle_increment) {
+    throw Error(path + ":" + std::to_string(last.line) + ": the last scan has " +
+                std::to_string(last.beams) + " beams where the one before (line " +
+                std::to_string(before_last.line) + ") has " + std::to_string(before_last.beams) +
+                " at the same angles: the file looks cut off (remove that line if it is not)");
   }
   return log;
 }

@@ -400,7 +400,9 @@ PlaneRefinementReport refine_on_planes(const LidarLog& returns, const Trajectory
   report.position_noise = white_position_noise(raw_poses, smoothed_poses);
   report.rotation_noise = white_rotation_noise(raw_poses, smoothed_poses);
   if (!(report.position_noise > 0) || !(report.rotation_noise > 0)) {
-    throw Error("plane refinement: the poses were not smoothed (no pose noise to weigh them by)");
+    throw Error(
+        "plane refinement: smoothing took no noise off the poses (they are noise-free or "
+        "unsmoothed), so there is no pose noise to weigh them by");
   }
 
   // The association sees the ranges smoothed along the scans.

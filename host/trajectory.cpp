@@ -68,4 +68,14 @@ Trajectory smooth_trajectory(const Trajectory& trajectory, double window_sigma) 
   return Trajectory(std::move(out));
 }
 
+double largest_turn(const Trajectory& trajectory) {
+  double largest = 0;
+  if (trajectory.empty()) return largest;
+  const Eigen::Quaterniond first = trajectory.poses().front().q_G_C;
+  for (const Pose& p : trajectory.poses()) {
+    largest = std::max(largest, first.angularDistance(p.q_G_C));
+  }
+  return largest;
+}
+
 }  // namespace rqecal

@@ -96,6 +96,60 @@ TEST(Cli, CostEvaluatesOnceUnlessRepeated) {
   EXPECT_NE(none.output.find("--repeat"), std::string::npos) << none.output;
 }
 
+TEST(Cli, CalibrateWarnsWhereThePosesDoNotTurn) {
+  // kPoses moves along x without turning: x, y and z cannot be told from the cloud.
+  const std::string poses = temp("p_still.txt", kPoses), scans = temp("s_still.txt", kScans);
+  const std::string out = ::testing::TempDir() + "/rqecal_cli_still.json";
+  const std::string base = "calibrate --poses " + poses + " --scans " + scans +
+                           " --init 0,0,0,0,0,0 --radius 0.3 --cost paper --smooth-poses 0 --schedule none "
+                           "--refine none "
+                           "--max-evals 3 --quiet --out " + out;
+  CliRun r = run(base);
+  ASSERT_EQ(r.code, 0) << r.output;
+  EXPECT_NE(r.output.find("warning: the poses turn by at most 0 deg"), std::string::npos)
+      << r.output;
+  {
+    std::ifstream f(out);
+    const nlohmann::json j = nlohmann::json::parse(f);
+    ASSERT_EQ(j["warnings"].size(), 1u);
+    EXPECT_NE(j["warnings"][0].get<std::string>().find("x, y and z"), std::string::npos);
+  }
+  r = run(base + " --fix x,y,z");  // held: nothing to warn of
+  ASSERT_EQ(r.code, 0) << r.output;
+  EXPECT_EQ(r.output.find("warning"), std::string::npos) << r.output;
+  std::ifstream f(out);
+  EXPECT_TRUE(nlohmann::json::parse(f)["warnings"].empty());
+}
+
+// The device's exact sums round each term to 2^-40 of the kernel's peak: covariances so wide that
+// every term rounds to 0 are refused with the flags named, not summed to an infinite entropy.
+TEST(Cli, CostRefusesTermsBelowTheExactSumsResolution) {
+  const std::string poses = temp("p_wide.txt", kPoses), scans = temp("s_wide.txt", kScans);
+  const std::string base = "cost --poses " + poses + " --scans " + scans +
+                           " --calib 0,0,0,0,0,0,1 --radius 0.3 --pose-sigma-pos 1000";
+  CliRun r = run(base);
+  EXPECT_EQ(r.code, 1) << r.output;
+  EXPECT_NE(r.output.find("the Gaussian terms are too small"), std::string::npos) << r.output;
+  EXPECT_NE(r.output.find("--pose-sigma-pos"), std::string::npos) << r.output;
+  r = run(base + " --backend cpu --json");  // double sums: small, finite, as they are
+  ASSERT_EQ(r.code, 0) << r.output;
+  EXPECT_GT(nlohmann::json::parse(r.output)["sum"].get<double>(), 0);
+}
+
+TEST(Cli, CalibrateRefusesAParameterBothFixedAndEstimated) {
+  const std::string poses = temp("p_both.txt", kPoses), scans = temp("s_both.txt", kScans);
+  const std::string base = "calibrate --poses " + poses + " --scans " + scans +
+                           " --init 0,0,0,0,0,0 --radius 0.3 --cost paper --smooth-poses 0 --schedule none "
+                           "--refine none "
+                           "--max-evals 3 --quiet";
+  CliRun r = run(base + " --estimate scale --fix scale");
+  EXPECT_NE(r.code, 0);
+  EXPECT_NE(r.output.find("--fix scale contradicts --estimate scale"), std::string::npos)
+      << r.output;
+  r = run(base + " --fix scale");  // the default --estimate scale gives way to --fix
+  EXPECT_EQ(r.code, 0) << r.output;
+}
+
 TEST(Cli, ThinKeepsEveryKthReturn) {
   const std::string poses = temp("p3.txt", kPoses), scans = temp("s3.txt", kScans);
   const std::string base = "cost --poses " + poses + " --scans " + scans +
@@ -122,7 +176,8 @@ TEST(Cli, BadInputFailsWithFileLineAndNoOutput) {
     std::string poses, scans, init, expect;
   };
   const std::vector<Case> cases = {
-      {"/nonexistent/poses.txt", good_scans, "0,0,0,0,0,0", "cannot open poses"},
+      {"/nonexistent/poses.txt", good_scans, "0,0,0,0,0,0",
+       "cannot open poses file (No such file or directory)"},
       {temp("e.txt", ""), good_scans, "0,0,0,0,0,0", "empty poses file"},
       {temp("nn.txt", "0 0 0 0 0 0 0 1\n1 1 0 zz 0 0 0 1\n"), good_scans, "0,0,0,0,0,0",
        "rqecal_cli_nn.txt:2: field 4 (tz): 'zz' is not a number"},
@@ -138,6 +193,10 @@ TEST(Cli, BadInputFailsWithFileLineAndNoOutput) {
            late + " (100.000000 to 100.000000 s)"},
       {good_poses, temp("nr.txt", "0.5 -1 0.1 0.1 30 nan inf 0.01\n"), "0,0,0,0,0,0",
        "no valid range"},
+      {good_poses, temp("nmax.txt", "0.5 -1 0.1 0.1 nan 1 1\n"), "0,0,0,0,0,0",
+       ":1: field 5 (range_max) is not a number"},
+      {good_poses, temp("cut.txt", kScans + "1.9 -1 0.1 0.1 30 1 1 1\n"), "0,0,0,0,0,0",
+       ":3: the last scan has 3 beams where the one before (line 2) has 19 at the same angles"},
       {good_poses,
        temp("bin.txt", std::string("\x7f"
                                    "ELF\x02\x01\x01\0\0",
@@ -161,12 +220,8 @@ TEST(Cli, BadInputFailsWithFileLineAndNoOutput) {
 // --motion-rotation-deg scales the platform's roll and pitch (the same trajectory shape), is
 // recorded in truth.json, and is refused beyond 45 degrees with the flag named.
 TEST(Cli, SimulateTakesTheMotionAmplitude) {
-  const auto tilt_range = [](const std::string& dir) {  // largest angle from the first pose
-    const rqecal::Trajectory t = rqecal::load_tum_poses(dir + "/poses.txt");
-    const Eigen::Quaterniond q0 = t.poses().front().q_G_C;
-    double most = 0;
-    for (const rqecal::Pose& p : t.poses()) most = std::max(most, q0.angularDistance(p.q_G_C));
-    return most;
+  const auto tilt_range = [](const std::string& dir) {
+    return rqecal::largest_turn(rqecal::load_tum_poses(dir + "/poses.txt"));
   };
   const std::string base = ::testing::TempDir() + "/rqecal_cli_motion";
   const std::string flags =
@@ -581,6 +636,7 @@ TEST(Cli, CalibrateIgnoresTheWorldFrameAndTheClock) {
   for (const auto& kernel : kernels) {
     SCOPED_TRACE(kernel.flags);
     const nlohmann::json a = calibrate(as_bundled, kernel.flags);
+    EXPECT_TRUE(a["warnings"].empty()) << a["warnings"];  // the room turns in every axis
     EXPECT_EQ(a["kernel"], kernel.name);
     EXPECT_EQ(a["coarse_kernel"], "isotropic");
     EXPECT_EQ(a["precision_requested"], kernel.precision_requested);

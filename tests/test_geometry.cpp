@@ -112,6 +112,23 @@ TEST(Interpolation, MidpointIsHalfwayInTranslationAndSlerpInRotation) {
   EXPECT_TRUE(t.isApprox(Eigen::Vector3d(1.5, 3, -4.5)));
 }
 
+TEST(Trajectory, LargestTurnIsTheWidestRotationFromTheFirstPose) {
+  Pose a, b, c, d;
+  a.stamp = 0;
+  b.stamp = 1;
+  c.stamp = 2;
+  d.stamp = 3;
+  a.q_G_C = Eigen::Quaterniond(Eigen::AngleAxisd(deg2rad(10), Eigen::Vector3d::UnitX()));
+  b.q_G_C = a.q_G_C * Eigen::Quaterniond(Eigen::AngleAxisd(deg2rad(30), Eigen::Vector3d::UnitZ()));
+  c.q_G_C = a.q_G_C * Eigen::Quaterniond(Eigen::AngleAxisd(deg2rad(-12), Eigen::Vector3d::UnitY()));
+  d.q_G_C = Eigen::Quaterniond(-a.q_G_C.coeffs());  // the same rotation, the other sign
+  EXPECT_NEAR(rad2deg(largest_turn(Trajectory({a, b, c, d}))), 30, 1e-9);
+  b.q_G_C = c.q_G_C = a.q_G_C;
+  b.t_G_C = {5, 0, 0};  // moving without turning
+  EXPECT_EQ(largest_turn(Trajectory({a, b, c, d})), 0);
+  EXPECT_EQ(largest_turn(Trajectory()), 0);
+}
+
 TEST(Interpolation, EndpointsIncludedOutsideRejected) {
   Pose a, b, c;
   a.stamp = 0;

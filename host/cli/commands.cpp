@@ -31,6 +31,8 @@ using nlohmann::json;
 
 constexpr double kSmoothPoses = 0.2;      // s, calibrate and sweep default
 constexpr double kSmoothRangesDeg = 4.0;  // degrees, calibrate and sweep default
+// calibrate warns where the poses turn by less than this (largest_turn): x, y, z undetermined.
+constexpr double kLeastTurnDeg = 1.0;
 
 std::vector<std::string> split_list(const std::string& text) {
   std::vector<std::string> items;
@@ -386,7 +388,7 @@ void add_calibrate_command(CLI::App& app) {
       ->required();
   cmd->add_option("--init-time-offset", a->time_offset, "Initial time offset, s")
       ->capture_default_str();
-  cmd->add_option("--estimate", a->estimate,
+  CLI::Option* estimate_flag = cmd->add_option("--estimate", a->estimate,
                   "Besides x, y, z, roll, pitch, yaw, also estimate these, comma-separated: "
                   "scale, time_offset, or none (held at their initial values otherwise)")
       ->capture_default_str();
@@ -524,12 +526,20 @@ void add_calibrate_command(CLI::App& app) {
       }
       options.free[param_index(name)] = true;
     }
+    // Only a parameter the user named in both (--fix scale alone holds the default's scale).
+    const std::vector<std::string> estimated =
+        estimate_flag->count() == 0 || a->estimate == "none" ? std::vector<std::string>{}
+                                                             : split_list(a->estimate);
     for (const std::string& name :
          a->fix.empty() ? std::vector<std::string>{} : split_list(a->fix)) {
       const int p = param_index(name);
       if (p < 0 || p > kScale) {
         throw Error("--fix: unknown parameter '" + name +
                     "' (expected x, y, z, roll, pitch, yaw, scale)");
+      }
+      if (std::find(estimated.begin(), estimated.end(), name) != estimated.end()) {
+        throw Error("--fix " + name + " contradicts --estimate " + a->estimate +
+                    ": a parameter is either estimated or held");
       }
       options.free[p] = false;
     }
@@ -553,6 +563,19 @@ void add_calibrate_command(CLI::App& app) {
     const Trajectory trajectory =
         flags->load_poses(&cost_options, &white_rotation, refine ? &raw_trajectory : nullptr);
     const CostFlags::Scans scans = flags->read_scans(trajectory, cost_options, options.initial);
+    // Warnings go to stderr even with --quiet, and into the result.
+    std::vector<std::string> warnings;
+    if (const double turn = rad2deg(largest_turn(trajectory));
+        turn < kLeastTurnDeg && (options.free[kX] || options.free[kY] || options.free[kZ])) {
+      char buf[256];
+      std::snprintf(buf, sizeof buf,
+                    "the poses turn by at most %.2g deg over the log: where the platform does "
+                    "not turn, the lidar's position leaves the cloud's shape as it is, so x, y "
+                    "and z are not determined by this log (--fix x,y,z holds them)",
+                    turn);
+      warnings.emplace_back(buf);
+    }
+    for (const std::string& w : warnings) std::fprintf(stderr, "rqecal: warning: %s\n", w.c_str());
     if (!a->quiet) {
       options.progress = [](const CalibrationProgress& p) {
         if (p.evaluation % 20 == 0) {
@@ -685,7 +708,8 @@ void add_calibrate_command(CLI::App& app) {
         {"schedule", schedule},
         {"pose_correction", correction},
         {"refinement", refinement},
-        {"neighbour_searches", r.neighbour_searches}};
+        {"neighbour_searches", r.neighbour_searches},
+        {"warnings", warnings}};
     if (!a->out.empty()) write_text_file(a->out, out.dump(2) + "\n");
 
     const Calibration& c = result;

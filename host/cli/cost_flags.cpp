@@ -1,7 +1,9 @@
 #include "cli/cost_flags.hpp"
 
+#include <cerrno>
 #include <cmath>
 #include <cstdio>
+#include <cstdlib>
 
 #include "rqecal/error.hpp"
 
@@ -10,12 +12,13 @@ namespace rqecal::cli {
 bool parse_finite(const std::string& text, double* value) {
   // Decimal only, as the input files take numbers (std::stod would take hex too).
   if (text.find_first_of("xX") != std::string::npos) return false;
-  std::size_t used = 0;
-  try {
-    *value = std::stod(text, &used);
-  } catch (const std::exception&) {
-    return false;
-  }
+  // strtod, not stod: a number too small for a double (1e-400) is 0 here, not an error; one too
+  // large (1e400) is not finite.
+  char* end = nullptr;
+  errno = 0;
+  *value = std::strtod(text.c_str(), &end);
+  const auto used = static_cast<std::size_t>(end - text.c_str());
+  if (errno == ERANGE && std::abs(*value) > 1) return false;
   return used > 0 && used == text.size() && std::isfinite(*value);
 }
 
@@ -126,8 +129,9 @@ void CostModelFlags::add(CLI::App* cmd) {
   cmd->add_option("--partner-floor", options.partner_floor,
                   "point-mean: a point with partner weight W (its taper weights' sum) counts "
                   "W / (W + floor) and adds its Gaussians over W + floor, so points gaining or "
-                  "losing their first partner move the cost smoothly (0: each counts 1)")
-      ->check(CLI::NonNegativeNumber)
+                  "losing their first partner move the cost smoothly (0: each counts 1; at most "
+                  "1000, beyond which every point's weight is its floor's)")
+      ->check(CLI::Range(0.0, 1000.0))
       ->capture_default_str();
   cmd->add_option("--plane-smear", options.plane_smear,
                   "Research: add this in-plane std deviation (m) along each point's surface "
@@ -164,7 +168,7 @@ void CostModelFlags::add(CLI::App* cmd) {
                   "Research: which returns count as planes (--plane-flatness) from the "
                   "neighbours within this radius, m, the normal still from "
                   "--plane-normal-radius (0: the same radius)")
-      ->check(CLI::NonNegativeNumber)
+      ->check(at_least(0, "a radius"))
       ->capture_default_str();
   cmd->add_option("--range-sigma", options.range_sigma,
                   "Lidar range noise std deviation, m, added to each point's covariance along "

@@ -33,6 +33,9 @@ constexpr int kVectorWidth = 16;
 // per-point mean fewer than kMaxPointMeanPartners (its sums are one 64-bit integer per point).
 constexpr int kFixBits = 40;
 constexpr std::uint64_t kMaxPartners = 1u << 19;
+// The largest relative rounding error of an exact sum (its bound, far above the typical error:
+// 4e-9 on the example where the bound is 4e-6) that an evaluation accepts.
+constexpr double kMaxRoundingError = 1e-4;
 constexpr std::uint64_t kMaxPointMeanPartners = 1u << 24;
 
 const char* cl_error_name(cl_int code) {
@@ -685,6 +688,7 @@ class OpenClBackend final : public CostBackend {
       if (params.min_scan_gap == 0) {
         sums.self_sum = peak * read_partials(partial_self_, partial_self_counts_, groups).sum;
       }
+      check_resolution(sums, params, cloud.size(), peak);
     } catch (const cl::Error& e) {
       fail(e);
     }
@@ -718,16 +722,16 @@ class OpenClBackend final : public CostBackend {
         run(pair_kernel_, groups);
         sums = pair_sums(read_partials(partial_fixed_, partial_counts_, groups), peak);
       }
-      if (params.min_scan_gap > 0) return sums;  // no self terms
-      if (params.metric) {                       // every self term is the peak
+      if (params.min_scan_gap == 0 && params.metric) {  // every self term is the peak
         sums.self_sum = peak * static_cast<double>(n_points);
-        return sums;
+      } else if (params.min_scan_gap == 0) {
+        const std::size_t groups = group_count(n_points);
+        ensure_partials(groups);
+        set_args(self_kernel_, covariances_, n_points, s2, partial_fixed_, partial_counts_);
+        run(self_kernel_, groups);
+        sums.self_sum = peak * read_partials(partial_fixed_, partial_counts_, groups).sum;
       }
-      const std::size_t groups = group_count(n_points);
-      ensure_partials(groups);
-      set_args(self_kernel_, covariances_, n_points, s2, partial_fixed_, partial_counts_);
-      run(self_kernel_, groups);
-      sums.self_sum = peak * read_partials(partial_fixed_, partial_counts_, groups).sum;
+      check_resolution(sums, params, cloud.size(), peak);
     } catch (const cl::Error& e) {
       fail(e);
     }
@@ -839,6 +843,7 @@ class OpenClBackend final : public CostBackend {
 
   // KernelSums of the per-point mean from its reduced partials (grid or pair list).
   static KernelSums point_mean_sums(const GroupSums& means, const KernelParams& params) {
+    check_resolution(means.sum, means.count);
     return pair_sums(means, isotropic_peak(params.sigma));
   }
 
@@ -876,6 +881,37 @@ class OpenClBackend final : public CostBackend {
     sums.weight_sum = reduced.weight;
     sums.pairs = reduced.count;
     return sums;
+  }
+
+  // Each of `terms` terms is rounded once to a multiple of 2^-kFixBits of the peak, so a sum is
+  // off by at most terms * 2^-(kFixBits + 1). Where the terms are so small (covariances far
+  // wider than the kernel) that this exceeds kMaxRoundingError of the cost's sum, refuse it
+  // rather than return a cost that rounding made (0 at worst, an infinite entropy).
+  // The cost's sum (the pairs' and the self terms'), in the kernels' unit.
+  static void check_resolution(const KernelSums& sums, const KernelParams& params,
+                               std::size_t points, double peak) {
+    check_resolution((sums.pair_sum + sums.self_sum) / peak,
+                     sums.pairs + (params.min_scan_gap == 0 ? points : 0));
+  }
+  static void check_resolution(double sum, std::uint64_t terms) {
+    if (terms == 0) return;
+    const double bound = std::ldexp(static_cast<double>(terms), -(kFixBits + 1));
+    if (bound <= kMaxRoundingError * sum) return;
+    char buf[256];
+    if (sum > 0) {
+      std::snprintf(buf, sizeof buf,
+                    "the exact sums round each term to 2^-%d of the kernel's peak, and %llu "
+                    "terms add up to %.3g of it, so rounding could move the sum by %.2g of itself",
+                    kFixBits, static_cast<unsigned long long>(terms), sum, bound / sum);
+    } else {
+      std::snprintf(buf, sizeof buf,
+                    "the exact sums round each term to 2^-%d of the kernel's peak, and all %llu "
+                    "terms rounded to 0",
+                    kFixBits, static_cast<unsigned long long>(terms));
+    }
+    throw Error(std::string("OpenCL: the Gaussian terms are too small: ") + buf +
+                ". The points' covariances are far wider than the kernel: narrow "
+                "--pose-sigma-pos, --pose-sigma-rot-deg or --range-sigma, or use --backend cpu");
   }
 
   static void check_partners(const GroupSums& sums) {

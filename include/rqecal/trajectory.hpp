@@ -40,4 +40,9 @@ class Trajectory {
 // (omega sigma)^4 / 8) and so bias the scale. Correlated noise and drift are not removed.
 Trajectory smooth_trajectory(const Trajectory& trajectory, double window_sigma);
 
+// The largest rotation, rad, of any pose from the first. Where the platform does not turn, the
+// lidar's position in the egomotion frame moves every point by the same R t and leaves the
+// cloud's shape as it is, so a log without turns cannot calibrate x, y and z.
+double largest_turn(const Trajectory& trajectory);
+
 }  // namespace rqecal
