@@ -56,6 +56,14 @@ const std::string kScans =
     "0.5 -1 0.1 0.1 30 1 1 1 1 1 1 1 1 1 1 1 1 1 1 1 1 1 1 1\n"
     "1.5 -1 0.1 0.1 30 1 1 1 1 1 1 1 1 1 1 1 1 1 1 1 1 1 1 1\n";
 
+// A calibrate of the tiny kPoses / kScans log: the paper's sum (two scans leave no pair 20 scans
+// apart), three evaluations.
+std::string quick_calibrate(const std::string& poses, const std::string& scans) {
+  return "calibrate --poses " + poses + " --scans " + scans +
+         " --init 0,0,0,0,0,0 --radius 0.3 --cost paper --smooth-poses 0 --schedule none "
+         "--refine none --max-evals 3 --quiet";
+}
+
 }  // namespace
 
 TEST(Cli, HelpOnEverySubcommand) {
@@ -71,9 +79,9 @@ TEST(Cli, CostPrintsJsonWithTheDocumentedFields) {
   const CliRun r = run("cost --poses " + poses + " --scans " + scans +
                        " --calib 0,0,0,0,0,0,1 --radius 0.3 --backend cpu --json");
   ASSERT_EQ(r.code, 0) << r.output;
-  for (const char* key : {"\"points\"", "\"pairs\"", "\"sum\"", "\"cost\"", "\"entropy\"",
-                          "\"seconds\"", "\"first_seconds\"", "\"evaluations\"",
-                          "\"backend\"", "\"device\""}) {
+  for (const char* key :
+       {"\"points\"", "\"pairs\"", "\"sum\"", "\"cost\"", "\"entropy\"", "\"seconds\"",
+        "\"first_seconds\"", "\"evaluations\"", "\"backend\"", "\"device\""}) {
     EXPECT_NE(r.output.find(key), std::string::npos) << key;
   }
 }
@@ -100,10 +108,7 @@ TEST(Cli, CalibrateWarnsWhereThePosesDoNotTurn) {
   // kPoses moves along x without turning: x, y and z cannot be told from the cloud.
   const std::string poses = temp("p_still.txt", kPoses), scans = temp("s_still.txt", kScans);
   const std::string out = ::testing::TempDir() + "/rqecal_cli_still.json";
-  const std::string base = "calibrate --poses " + poses + " --scans " + scans +
-                           " --init 0,0,0,0,0,0 --radius 0.3 --cost paper --smooth-poses 0 --schedule none "
-                           "--refine none "
-                           "--max-evals 3 --quiet --out " + out;
+  const std::string base = quick_calibrate(poses, scans) + " --out " + out;
   CliRun r = run(base);
   ASSERT_EQ(r.code, 0) << r.output;
   EXPECT_NE(r.output.find("warning: the poses turn by at most 0 deg"), std::string::npos)
@@ -138,10 +143,7 @@ TEST(Cli, CostRefusesTermsBelowTheExactSumsResolution) {
 
 TEST(Cli, CalibrateRefusesAParameterBothFixedAndEstimated) {
   const std::string poses = temp("p_both.txt", kPoses), scans = temp("s_both.txt", kScans);
-  const std::string base = "calibrate --poses " + poses + " --scans " + scans +
-                           " --init 0,0,0,0,0,0 --radius 0.3 --cost paper --smooth-poses 0 --schedule none "
-                           "--refine none "
-                           "--max-evals 3 --quiet";
+  const std::string base = quick_calibrate(poses, scans);
   CliRun r = run(base + " --estimate scale --fix scale");
   EXPECT_NE(r.code, 0);
   EXPECT_NE(r.output.find("--fix scale contradicts --estimate scale"), std::string::npos)

@@ -352,16 +352,15 @@ void add_cost_command(CLI::App& app) {
     } else {
       char repeated[96] = "";
       if (*repeat > 1) {
-        std::snprintf(repeated, sizeof repeated, ", evaluation %d; the first took %.4f s",
-                      *repeat, first.seconds);
+        std::snprintf(repeated, sizeof repeated, ", evaluation %d; the first took %.4f s", *repeat,
+                      first.seconds);
       }
       std::printf(
           "points %zu, pairs %llu within r = %.6g m, scans %zu used, %zu dropped\n"
           "sum %.17g\ncost %.17g\nentropy %.12g nats\n%.4f s on %s (%s)%s\n",
           e.points, static_cast<unsigned long long>(e.pairs), e.radius, e.scans_used,
           e.scans_dropped, e.sum, e.cost, e.entropy, e.seconds, cost.backend().name().c_str(),
-          cost.backend().device().c_str(),
-          repeated);
+          cost.backend().device().c_str(), repeated);
     }
   });
 }
@@ -388,10 +387,11 @@ void add_calibrate_command(CLI::App& app) {
       ->required();
   cmd->add_option("--init-time-offset", a->time_offset, "Initial time offset, s")
       ->capture_default_str();
-  CLI::Option* estimate_flag = cmd->add_option("--estimate", a->estimate,
-                  "Besides x, y, z, roll, pitch, yaw, also estimate these, comma-separated: "
-                  "scale, time_offset, or none (held at their initial values otherwise)")
-      ->capture_default_str();
+  CLI::Option* estimate_flag =
+      cmd->add_option("--estimate", a->estimate,
+                      "Besides x, y, z, roll, pitch, yaw, also estimate these, comma-separated: "
+                      "scale, time_offset, or none (held at their initial values otherwise)")
+          ->capture_default_str();
   cmd->add_option("--fix", a->fix,
                   "Hold these at their initial values, comma-separated: x, y, z, roll, pitch, yaw, "
                   "scale");
@@ -527,9 +527,9 @@ void add_calibrate_command(CLI::App& app) {
       options.free[param_index(name)] = true;
     }
     // Only a parameter the user named in both (--fix scale alone holds the default's scale).
-    const std::vector<std::string> estimated =
-        estimate_flag->count() == 0 || a->estimate == "none" ? std::vector<std::string>{}
-                                                             : split_list(a->estimate);
+    const std::vector<std::string> estimated = estimate_flag->count() == 0 || a->estimate == "none"
+                                                   ? std::vector<std::string>{}
+                                                   : split_list(a->estimate);
     for (const std::string& name :
          a->fix.empty() ? std::vector<std::string>{} : split_list(a->fix)) {
       const int p = param_index(name);
