@@ -298,7 +298,6 @@ LidarLog load_scans(const std::string& path) {
     before_last = last;
     last = {beams, scan.angle_min, scan.angle_increment, reader.line()};
   }
-
   if (scans == 0)
     throw Error(path + (reader.empty() ? ": empty scans file"
                                        : ": no scans in file" + reader.line_end_hint()));

@@ -883,16 +883,16 @@ class OpenClBackend final : public CostBackend {
     return sums;
   }
 
-  // Each of `terms` terms is rounded once to a multiple of 2^-kFixBits of the peak, so a sum is
-  // off by at most terms * 2^-(kFixBits + 1). Where the terms are so small (covariances far
-  // wider than the kernel) that this exceeds kMaxRoundingError of the cost's sum, refuse it
-  // rather than return a cost that rounding made (0 at worst, an infinite entropy).
-  // The cost's sum (the pairs' and the self terms'), in the kernels' unit.
+  // check_resolution of the cost's sum: the pairs' and the self terms', in the kernels' unit.
   static void check_resolution(const KernelSums& sums, const KernelParams& params,
                                std::size_t points, double peak) {
     check_resolution((sums.pair_sum + sums.self_sum) / peak,
                      sums.pairs + (params.min_scan_gap == 0 ? points : 0));
   }
+  // Each of `terms` terms is rounded once to a multiple of 2^-kFixBits of the peak, so a sum is
+  // off by at most terms * 2^-(kFixBits + 1). Where the terms are so small (covariances far
+  // wider than the kernel) that this exceeds kMaxRoundingError of the sum, refuse it rather
+  // than return a cost that rounding made (0 at worst, an infinite entropy).
   static void check_resolution(double sum, std::uint64_t terms) {
     if (terms == 0) return;
     const double bound = std::ldexp(static_cast<double>(terms), -(kFixBits + 1));
