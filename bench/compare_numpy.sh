@@ -27,9 +27,9 @@ args=(--poses "$dir/poses.txt" --scans "$dir/scans.txt" --calib 0.1,-0.05,0.2,2,
 # cold one to set beside it (the device's buffers and first launch), its second the warm one.
 seconds() { "$PYTHON" -c 'import json,sys; d=json.load(sys.stdin); print(d.get("first_seconds", d["seconds"]), d["seconds"], d["points"], d["pairs"], repr(d["cost"]))'; }
 read -r np_s _ points pairs np_cost < <("$PYTHON" bench/numpy_cost.py "${args[@]}" | seconds)
-read -r grid_s grid_w grid_pairs grid_cost < <(build/rqecal cost "${args[@]}" --backend opencl --repeat 2 --json | seconds | cut -d' ' -f1,2,4,5)
-read -r list_s list_w _ list_cost < <(build/rqecal cost "${args[@]}" --backend opencl --neighbours flann --repeat 2 --json | seconds | cut -d' ' -f1,2,4,5)
-read -r cpu_s cpu_w _ cpu_cost < <(build/rqecal cost "${args[@]}" --backend cpu --repeat 2 --json | seconds | cut -d' ' -f1,2,4,5)
+read -r grid_s grid_w _ grid_pairs grid_cost < <(build/rqecal cost "${args[@]}" --backend opencl --repeat 2 --json | seconds)
+read -r list_s list_w _ _ list_cost < <(build/rqecal cost "${args[@]}" --backend opencl --neighbours flann --repeat 2 --json | seconds)
+read -r cpu_s cpu_w _ _ cpu_cost < <(build/rqecal cost "${args[@]}" --backend cpu --repeat 2 --json | seconds)
 echo "log: room ${duration} s, ${beam} deg beams: ${points} points, ${pairs} pairs (rqecal: ${grid_pairs})"
 printf '%-34s %9s %9s %9s %9s  %s\n' "implementation" "cold s" "speed-up" "second s" "speed-up" "cost"
 for row in "numpy/scipy (cKDTree)|$np_s|$np_s|$np_cost" "rqecal opencl, device grid|$grid_s|$grid_w|$grid_cost" \

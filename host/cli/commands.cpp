@@ -518,18 +518,17 @@ void add_calibrate_command(CLI::App& app) {
     options.initial.time_offset = a->time_offset;
     options.max_rotation = deg2rad(a->max_rotation_deg);
     options.step_rotation = deg2rad(a->step_rotation_deg);
-    for (const std::string& name : a->estimate.empty() || a->estimate == "none"
-                                       ? std::vector<std::string>{}
-                                       : split_list(a->estimate)) {
+    const std::vector<std::string> estimated = a->estimate.empty() || a->estimate == "none"
+                                                   ? std::vector<std::string>{}
+                                                   : split_list(a->estimate);
+    for (const std::string& name : estimated) {
       if (name != "scale" && name != "time_offset") {
         throw Error("--estimate: unknown parameter '" + name + "' (expected scale, time_offset)");
       }
       options.free[param_index(name)] = true;
     }
     // Only a parameter the user named in both (--fix scale alone holds the default's scale).
-    const std::vector<std::string> estimated = estimate_flag->count() == 0 || a->estimate == "none"
-                                                   ? std::vector<std::string>{}
-                                                   : split_list(a->estimate);
+    const bool estimate_named = estimate_flag->count() > 0;
     for (const std::string& name :
          a->fix.empty() ? std::vector<std::string>{} : split_list(a->fix)) {
       const int p = param_index(name);
@@ -537,7 +536,8 @@ void add_calibrate_command(CLI::App& app) {
         throw Error("--fix: unknown parameter '" + name +
                     "' (expected x, y, z, roll, pitch, yaw, scale)");
       }
-      if (std::find(estimated.begin(), estimated.end(), name) != estimated.end()) {
+      if (estimate_named &&
+          std::find(estimated.begin(), estimated.end(), name) != estimated.end()) {
         throw Error("--fix " + name + " contradicts --estimate " + a->estimate +
                     ": a parameter is either estimated or held");
       }
